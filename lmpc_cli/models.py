@@ -1,0 +1,179 @@
+"""Continuous-time linear models, eq. (29): dx/dt = A x + B u + G v.
+
+A :class:`LinearModel` is either given by the user in YAML (``kind: linear``)
+or derived from the Flying Platform's physical parameters
+(``kind: flying_platform``, see :mod:`lmpc_cli.vehicle`). Inputs are
+deviations from the hover input ``u_hover``; ``u_min``/``u_max`` bound the
+deviation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from .errors import ConfigError
+from .validate import as_array
+
+
+@dataclasses.dataclass(frozen=True)
+class LinearModel:
+    """A continuous-time linear model with a box on the inputs.
+
+    Attributes
+    ----------
+    A : (n, n) system matrix, 1/s
+    B : (n, m) input matrix, state units per input unit per s
+    G : (n, nv) disturbance matrix of eq. (29)
+    u_min, u_max : (m,) input box, deviations from hover, input units
+    u_hover : (m,) absolute hover (trim) input, input units
+    state_names, input_names, state_units, input_units : tuples of str
+    name : str, a label for logs and plots
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    G: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    u_hover: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    state_units: tuple[str, ...]
+    input_units: tuple[str, ...]
+    name: str = "linear"
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def nv(self) -> int:
+        return self.G.shape[1]
+
+    def offset_states(self, tol: float = 1e-12) -> np.ndarray:
+        """Indices of the states whose constant values are equilibria.
+
+        A constant offset ``x_b = c e_i`` is an equilibrium of (29) with
+        ``u = 0, v = 0`` iff ``A e_i = 0``, i.e. column i of A vanishes. These
+        are the states that may carry the offsets x_b,j of Section III (for
+        the Flying Platform: position and yaw).
+        """
+        scale = max(float(np.max(np.abs(self.A))), 1.0)
+        return np.flatnonzero(np.max(np.abs(self.A), axis=0) <= tol * scale)
+
+    def fingerprint(self) -> str:
+        """A short hash of (A, B, G, bounds) used to match artifacts to models."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for arr in (self.A, self.B, self.G, self.u_min, self.u_max):
+            h.update(np.ascontiguousarray(np.round(arr, 12), dtype="<f8").tobytes())
+            h.update(str(arr.shape).encode())
+        return h.hexdigest()[:16]
+
+
+def make_model(
+    A: Any,
+    B: Any,
+    u_min: Any,
+    u_max: Any,
+    G: Any = None,
+    u_hover: Any = None,
+    state_names: Any = None,
+    input_names: Any = None,
+    state_units: Any = None,
+    input_units: Any = None,
+    name: str = "linear",
+    where: str = "model",
+) -> LinearModel:
+    """Validate the pieces of a linear model and build it.
+
+    ``where`` prefixes error messages (e.g. ``"quad.yaml: model"``).
+    """
+    A = as_array(A, f"{where}.A", (None, None))
+    n = A.shape[0]
+    A = as_array(A, f"{where}.A", (n, n))
+    B = as_array(B, f"{where}.B", (n, None))
+    m = B.shape[1]
+    if m < 1:
+        raise ConfigError(f"{where}.B: needs at least one input column")
+    G = np.eye(n) if G is None else as_array(G, f"{where}.G", (n, None))
+    if G.shape[1] < 1:
+        raise ConfigError(f"{where}.G: needs at least one disturbance column")
+    u_min = as_array(u_min, f"{where}.u_min", (m,))
+    u_max = as_array(u_max, f"{where}.u_max", (m,))
+    bad = np.flatnonzero(u_min >= u_max)
+    if bad.size:
+        i = int(bad[0])
+        raise ConfigError(f"{where}: u_min[{i}] = {u_min[i]:g} is not below u_max[{i}] = {u_max[i]:g}")
+    bad = np.flatnonzero((u_min > 0) | (u_max < 0))
+    if bad.size:
+        i = int(bad[0])
+        raise ConfigError(
+            f"{where}: hover input outside the bounds at input {i}: the box on the deviation "
+            f"[{u_min[i]:g}, {u_max[i]:g}] must contain 0"
+        )
+    u_hover = np.zeros(m) if u_hover is None else as_array(u_hover, f"{where}.u_hover", (m,))
+    state_names = _names(state_names, n, "x", f"{where}.state_names")
+    input_names = _names(input_names, m, "u", f"{where}.input_names")
+    state_units = _names(state_units, n, None, f"{where}.state_units")
+    input_units = _names(input_units, m, None, f"{where}.input_units")
+    return LinearModel(A, B, G, u_min, u_max, u_hover, state_names, input_names, state_units,
+                       input_units, str(name))
+
+
+def _names(value: Any, size: int, prefix: str | None, where: str) -> tuple[str, ...]:
+    if value is None:
+        return tuple(f"{prefix}{i + 1}" if prefix else "-" for i in range(size))
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{where}: expected a list of {size} strings")
+    if len(value) != size:
+        raise ConfigError(f"{where}: expected {size} names, got {len(value)}")
+    if prefix is not None and len(set(value)) != len(value):
+        raise ConfigError(f"{where}: names must be unique")
+    return tuple(value)
+
+
+_LINEAR_KEYS = {"kind", "name", "A", "B", "G", "u_min", "u_max", "u_hover", "state_names",
+                "input_names", "state_units", "input_units"}
+
+
+def model_from_mapping(cfg: Mapping[str, Any], base_dir: Path | None = None,
+                       where: str = "model") -> tuple[LinearModel, dict]:
+    """Build the model named by a config's ``model`` section.
+
+    Returns the model and the resolved section (with the vehicle parameters
+    inlined, so that artifacts embed everything that produced them).
+    """
+    if not isinstance(cfg, Mapping):
+        raise ConfigError(f"{where}: expected a mapping")
+    kind = cfg.get("kind", "linear")
+    if kind == "linear":
+        unknown = set(cfg) - _LINEAR_KEYS
+        if unknown:
+            raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r}")
+        for key in ("A", "B", "u_min", "u_max"):
+            if key not in cfg:
+                raise ConfigError(f"{where}: missing key {key!r}")
+        model = make_model(
+            cfg["A"], cfg["B"], cfg["u_min"], cfg["u_max"], G=cfg.get("G"),
+            u_hover=cfg.get("u_hover"), state_names=cfg.get("state_names"),
+            input_names=cfg.get("input_names"), state_units=cfg.get("state_units"),
+            input_units=cfg.get("input_units"), name=cfg.get("name", "linear"), where=where)
+        resolved = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in cfg.items()}
+        resolved["kind"] = "linear"
+        return model, resolved
+    if kind == "flying_platform":
+        from . import vehicle
+
+        params, resolved = vehicle.params_from_mapping(cfg, base_dir=base_dir, where=where)
+        return vehicle.linearize(params), resolved
+    raise ConfigError(f"{where}.kind: expected 'linear' or 'flying_platform', got {kind!r}")

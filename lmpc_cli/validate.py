@@ -1,0 +1,114 @@
+"""Validation at the edges: one shape checker and numeric checks whose
+messages name the culprit (``expected Q of shape (12, 12), got (12, 11)``).
+
+All checks raise :class:`lmpc_cli.errors.ConfigError` (a ``ValueError``);
+none uses ``assert``, which vanishes under ``python -O``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from .errors import ConfigError
+
+
+def as_array(value: Any, name: str, shape: Sequence[int | None] | None = None) -> np.ndarray:
+    """Convert ``value`` to a finite float array and check its shape.
+
+    Parameters
+    ----------
+    value : array_like
+        Nested lists, a scalar or an array.
+    name : str
+        Name used in error messages (for example ``"model.A"``).
+    shape : sequence of int or None, optional
+        Expected shape; ``None`` entries match any length.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a numeric array, got {_describe(value)}") from None
+    if shape is not None:
+        expected = tuple(shape)
+        ok = arr.ndim == len(expected) and all(
+            e is None or e == a for e, a in zip(expected, arr.shape)
+        )
+        if not ok:
+            shown = tuple("*" if e is None else e for e in expected)
+            raise ConfigError(f"expected {name} of shape {_shape_str(shown)}, got {_shape_str(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name}: contains NaN or infinite values")
+    return arr
+
+
+def positive(value: Any, name: str, integer: bool = False) -> float | int:
+    """Check a strictly positive finite scalar (an int if ``integer``)."""
+    if isinstance(value, bool) or value is None:
+        raise ConfigError(f"{name}: expected a positive number, got {_describe(value)}")
+    if integer:
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if not isinstance(value, (int, np.integer)):
+            raise ConfigError(f"{name}: expected a positive integer, got {_describe(value)}")
+        if value <= 0:
+            raise ConfigError(f"{name}: must be positive, got {value}")
+        return int(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a positive number, got {_describe(value)}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise ConfigError(f"{name}: must be positive and finite, got {value}")
+    return v
+
+
+def nonnegative(value: Any, name: str) -> float:
+    """Check a finite scalar >= 0."""
+    if isinstance(value, bool) or value is None:
+        raise ConfigError(f"{name}: expected a number >= 0, got {_describe(value)}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a number >= 0, got {_describe(value)}") from None
+    if not np.isfinite(v) or v < 0:
+        raise ConfigError(f"{name}: must be >= 0 and finite, got {value}")
+    return v
+
+
+def weight_matrix(value: Any, name: str, size: int, definite: bool) -> np.ndarray:
+    """A weight matrix given as a full matrix or as its diagonal.
+
+    Checks shape, finiteness, symmetry (relative tolerance 1e-10 of the
+    largest entry) and positive definiteness (``definite=True``) or positive
+    semi-definiteness, with eigenvalue tolerance scaled by the largest entry.
+    """
+    arr = np.array(value, dtype=float) if not isinstance(value, np.ndarray) else value.astype(float)
+    if arr.ndim == 1:
+        arr = as_array(arr, name, (size,))
+        arr = np.diag(arr)
+    else:
+        arr = as_array(arr, name, (size, size))
+    scale = max(float(np.max(np.abs(arr))), 1e-300)
+    if np.max(np.abs(arr - arr.T)) > 1e-10 * scale:
+        raise ConfigError(f"{name}: must be symmetric")
+    eig = np.linalg.eigvalsh(0.5 * (arr + arr.T))
+    if definite and eig.min() <= 1e-12 * scale:
+        raise ConfigError(f"{name}: must be positive definite (smallest eigenvalue {eig.min():.3g})")
+    if not definite and eig.min() < -1e-12 * scale:
+        raise ConfigError(f"{name}: must be positive semi-definite (smallest eigenvalue {eig.min():.3g})")
+    return 0.5 * (arr + arr.T)
+
+
+def _shape_str(shape: Sequence[Any]) -> str:
+    if len(shape) == 1:
+        return f"({shape[0]},)"
+    return "(" + ", ".join(str(s) for s in shape) + ")"
+
+
+def _describe(value: Any) -> str:
+    text = repr(value)
+    if len(text) > 40:
+        text = text[:37] + "..."
+    return f"{type(value).__name__} {text}"
