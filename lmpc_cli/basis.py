@@ -198,6 +198,8 @@ def piecewise_linear_projection(
     y = np.asarray(y, dtype=float)
     scalar = y.ndim == 1
     Y = y[:, None] if scalar else y
+    keep = np.concatenate([[True], np.diff(t) > 0])  # zero-length segments contribute nothing
+    t, Y = t[keep], Y[keep]
     M2inv = np.linalg.inv(M_lambda(s, lam) - 2.0 * beta * np.eye(s))
     phi = tau(t, s, lam) * np.exp(-2.0 * beta * t)[:, None]  # (K, s)
     g = np.diff(Y, axis=0) / np.diff(t)[:, None]  # (K-1, n) slopes

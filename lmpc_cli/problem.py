@@ -1,4 +1,4 @@
-"""Assembly of the parametrized MPC problem: eqs. (5)-(10), (28), (31), (41).
+r"""Assembly of the parametrized MPC problem: eqs. (5)-(10), (28), (31), (41).
 
 The online problem (28) with the disturbance term of (41), after the change of
 variables ``eta_x' = eta_x - eta_x,ref``, ``eta_u' = eta_u - eta_u,ref``

@@ -1,0 +1,35 @@
+# The paper's experiment (Section VI-C): the Flying Platform tracks a circle of
+# 20 cm diameter in 6 s, counter-clockwise, starting from the origin; six trials.
+name: circle
+model:
+  kind: flying_platform
+  vehicle: flying_platform.yaml      # physical parameters, relative to this file
+basis:
+  s: 5                # Section VI-C
+  lambda: 5.0         # 1/s, Section VI-C
+  t_constraints: gauss-laguerre
+controller:
+  Ts: 0.01            # s, 100 Hz
+  # Q, R: Section VI-C (defaults); state order x y z vx vy vz roll pitch yaw wx wy wz
+  Q: [200, 200, 30, 10, 10, 10, 40, 40, 10, 10, 10, 5]
+  R: [1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3]
+  solver: gfdg
+generation:
+  T: 0.05             # s, Table I
+  N_pred: 25          # Table I
+  Q_bar: {x: 1.0e+4, y: 1.0e+4, z: 1.0e+4, yaw: 1.0e+2}
+  R_bar: 1.0e-4
+  beta: 4.0           # start weighting (1/s); 0 = the paper's unweighted fit
+trajectory:
+  kind: circle
+  diameter: 0.2       # m
+  period: 6.0         # s
+  direction: ccw
+  lead_in: 1.0        # s of hover before the circle
+  lead_out: 1.5       # s of hover after it
+learning:
+  Q_KF: 0.1           # Section VI-C: 1e-1 I
+  R_KF: 1.0e-5        # Section VI-C: 1e-5 I
+  T_v: 1.0            # s, Table I
+  r: 0.1              # Table I
+seed: 0

@@ -1,0 +1,251 @@
+"""The ``lmpc`` command line: parse, validate, call one stage, report.
+
+Exit codes: 0 success; 2 bad input (config, model, trajectory or artifact),
+with a one-line ``error:`` message naming the file, the field and the
+problem; 1 a failure at run time (an aborted flight, a numerical fault).
+``lmpc --debug CMD`` shows the traceback as well.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Callable, Optional
+
+import typer
+
+from . import __version__
+from .errors import LmpcError, RunTimeFailure
+
+app = typer.Typer(
+    name="lmpc",
+    help="Laguerre-parametrized infinite-horizon MPC with iterative learning "
+         "(Sferrazza, Muehlebach, D'Andrea). Stages: generate -> fly -> learn -> generate.",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+_state = {"debug": False}
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"lmpc {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def main(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")] = False,
+) -> None:
+    """lmpc: parametrized MPC trajectory tracking with iterative learning."""
+    _state["debug"] = debug
+
+
+def _run(fn: Callable[[], object]) -> object:
+    """Run a stage; turn the project's errors into one line and an exit code."""
+    try:
+        return fn()
+    except LmpcError as exc:
+        if _state["debug"]:
+            raise
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2)
+    except RunTimeFailure as exc:
+        if _state["debug"]:
+            raise
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1)
+    except KeyboardInterrupt:
+        typer.echo("error: interrupted", err=True)
+        raise typer.Exit(130)
+    except OSError as exc:
+        if _state["debug"]:
+            raise
+        typer.echo(f"error: {exc.filename or ''}: {exc.strerror or exc}", err=True)
+        raise typer.Exit(2)
+
+
+class _Bar:
+    """A progress bar on stderr (silent when ``quiet``)."""
+
+    def __init__(self, label: str, quiet: bool = False):
+        self.label, self.quiet, self.bar, self.done = label, quiet, None, 0
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.quiet:
+            return
+        if self.bar is None:
+            self.bar = typer.progressbar(length=total, label=self.label, file=sys.stderr)
+            self.bar.__enter__()
+        self.bar.update(done - self.done)
+        self.done = done
+        if done >= total:
+            self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None
+
+
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
+
+
+@app.command()
+def generate(
+    config: Annotated[Path, typer.Argument(help="Experiment config (YAML).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Plan file to write (lmpc.plan, HDF5).")],
+    disturbance: Annotated[Optional[Path], typer.Option(
+        "--disturbance", help="Learned disturbance (lmpc.learned) to replan with, eq. (40).")] = None,
+    quiet: Quiet = False,
+) -> None:
+    """Turn a desired trajectory into a feasible plan (Section III, eqs. 13-24; 40)."""
+    from .stages import run_generate
+
+    bar = _Bar("generate", quiet)
+    plan = _run(lambda: run_generate(config, out, disturbance, progress=bar))
+    bar.close()
+    st = plan.stats
+    msg = (f"wrote {out}: {plan.N} intervals, K={plan.t.size} samples, "
+           f"dynamics residual {st['dynamics_residual']:.1e}, generation {st['generation_time_s']:.2f} s")
+    if "rms_xy_task_m" in st:
+        msg += f", fit RMS xy {1e3 * st['rms_xy_task_m']:.3f} mm (max {1e3 * st['max_xy_task_m']:.3f} mm)"
+    typer.echo(msg)
+
+
+@app.command()
+def fly(
+    plan: Annotated[Path, typer.Argument(help="Plan file (lmpc.plan).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Flight log to write (lmpc.flight, HDF5).")],
+    plant: Annotated[str, typer.Option(help="'sim' (simulated vehicle) or 'linear' (the model itself).")] = "sim",
+    controller: Annotated[str, typer.Option(help="'pmpc', the parametrized MPC (28)/(41).")] = "pmpc",
+    solver: Annotated[Optional[str], typer.Option(help="'gfdg', 'cvxpy' or 'daqp' (default: config).")] = None,
+    seed: Annotated[Optional[int], typer.Option(min=0, help="Seed of the noise (default: 1000 seed + trial).")] = None,
+    trial: Annotated[int, typer.Option(min=1, help="Trial number recorded in the log.")] = 1,
+    config: Annotated[Optional[Path], typer.Option(
+        help="Config for the simulator and controller (default: the one embedded in the plan).")] = None,
+    ideal: Annotated[bool, typer.Option(help="No repeatable disturbance and no noise.")] = False,
+    quiet: Quiet = False,
+) -> None:
+    """Track a plan in closed loop with the parametrized MPC (Section IV, eqs. 25-28, 41)."""
+    from .stages import run_fly
+
+    bar = _Bar("fly", quiet)
+    fl = _run(lambda: run_fly(plan, out, plant=plant, controller=controller, solver=solver, seed=seed,
+                              trial=trial, config=config, ideal=ideal, progress=bar))
+    bar.close()
+    import numpy as np
+
+    from .fly import tracking_errors
+
+    msg = f"wrote {out}: {fl.status}, {fl.t.size} steps"
+    if fl.t.size:
+        if {"x", "y"} <= set(fl.model.state_names):
+            msg += f", RMS xy error vs plan {1e3 * tracking_errors(fl)['rms_ref_m']:.2f} mm"
+        msg += (f", solve median {1e6 * np.median(fl.solve_s):.0f} us p99 "
+                f"{1e6 * np.percentile(fl.solve_s, 99):.0f} us, non-converged {fl.n_nonconverged}")
+    typer.echo(msg)
+    if fl.status != "completed":
+        typer.echo(f"error: flight aborted: {fl.status_reason}", err=True)
+        raise typer.Exit(1)
+
+
+@app.command()
+def learn(
+    flight: Annotated[Path, typer.Argument(help="Flight log (lmpc.flight).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Estimate to write (lmpc.learned, HDF5).")],
+    prior: Annotated[Optional[Path], typer.Option(help="Previous trial's estimate (lmpc.learned).")] = None,
+) -> None:
+    """Update the trial-domain Kalman filter and fit eta_v (Section V, eqs. 29-39)."""
+    from .stages import run_learn
+
+    lr = _run(lambda: run_learn(flight, out, prior))
+    import numpy as np
+
+    typer.echo(f"wrote {out}: trial {lr.trial}, {lr.eta_v.shape[0]} pieces of {lr.T_v:g} s, "
+               f"max |v| {np.max(np.abs(lr.v_mean)):.3g}")
+
+
+@app.command()
+def plot(
+    artifact: Annotated[Path, typer.Argument(help="A plan or flight file.")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Folder for the PNG files.")],
+    plan: Annotated[Optional[Path], typer.Option(help="The plan of a flight (for the desired path).")] = None,
+    pdf: Annotated[bool, typer.Option(help="Also write PDF files.")] = False,
+) -> None:
+    """Draw a plan (Fig. 2 analogue, xy path, inputs) or a flight (paths, states, inputs, timing)."""
+    from . import artifacts as art
+    from . import plots
+
+    def go():
+        import h5py
+
+        try:
+            with h5py.File(artifact, "r") as f:
+                schema = f.attrs.get("schema")
+        except (OSError, FileNotFoundError):
+            art.open_artifact(artifact, art.PLAN)  # raises the precise message
+            raise
+        schema = schema.decode() if isinstance(schema, bytes) else schema
+        if schema == art.PLAN:
+            art.read_plan(artifact)
+            return plots.plot_plan(artifact, out, pdf=pdf)
+        if schema == art.FLIGHT:
+            art.read_flight(artifact)
+            return plots.plot_flight(artifact, out, plan_path=plan, pdf=pdf)
+        art.open_artifact(artifact, art.PLAN)
+        raise LmpcError(f"{artifact}: lmpc plot draws plans and flights, not {schema}")
+
+    paths = _run(go)
+    for p in paths:
+        typer.echo(str(p))
+
+
+@app.command()
+def report(
+    run_dir: Annotated[Path, typer.Argument(help="Trial-loop folder with trial_K/ subfolders.")],
+    pdf: Annotated[bool, typer.Option(help="Also write PDF files.")] = False,
+) -> None:
+    """Summarize a trial loop: summary.json, summary.md, Fig. 4 analogue and error per trial."""
+    from .stages import run_report
+
+    summary = _run(lambda: run_report(run_dir, pdf=pdf))
+    typer.echo((run_dir / "summary.md").read_text())
+    for p in summary["figures"]:
+        typer.echo(p)
+
+
+@app.command()
+def info(artifact: Annotated[Path, typer.Argument(help="Any lmpc artifact.")]) -> None:
+    """Print the key facts and checks of an artifact as JSON."""
+    from .stages import describe
+
+    d = _run(lambda: describe(artifact))
+    typer.echo(json.dumps(d, indent=2, default=float))
+
+
+@app.command()
+def bench(
+    json_out: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    quick: Annotated[bool, typer.Option(help="A smaller run (for smoke tests).")] = False,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    quiet: Quiet = False,
+) -> None:
+    """Time GFDG against the reference solvers (closed-loop regulation and cold solves)."""
+    from .bench import format_bench, run_bench
+
+    bar = _Bar("bench", quiet or json_out)
+    kw = dict(n_closed=10, duration=1.0, n_cold=100) if quick else {}
+    res = _run(lambda: run_bench(seed=seed, progress=bar, **kw))
+    bar.close()
+    typer.echo(json.dumps(res, indent=2, default=float) if json_out else format_bench(res))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

@@ -1,0 +1,281 @@
+"""Experiment configuration: loaded once from YAML into typed, frozen objects.
+
+A config file has the sections ``model``, ``basis``, ``controller``,
+``generation``, ``trajectory``, ``learning``, ``simulation``, ``safety`` and a
+top-level ``seed``; every value not given takes the paper's default (Section
+VI-C and Table I). The fully resolved configuration (vehicle parameters
+inlined, paths absolute) is embedded in every artifact as YAML, and
+:func:`load_config_text` reads it back, so a plan carries everything needed to
+fly it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from .errors import ConfigError
+from .models import LinearModel, model_from_mapping
+from .problem import Basis, make_basis
+from .validate import nonnegative, positive, weight_matrix
+
+#: Section VI-C of the paper
+PAPER_Q = [200, 200, 30, 10, 10, 10, 40, 40, 10, 10, 10, 5]
+PAPER_R = [1e-3 * v for v in (1.7, 0.85, 15, 1.7, 0.85, 15, 1.7, 0.85, 15)]
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """Online tracking MPC, eq. (28).
+
+    Ts : controller period, s (the paper: 0.01, 100 Hz)
+    Q : (n, n) state weight; R : (m, m) input weight, eq. (28)
+    solver : ``gfdg`` (default), ``cvxpy`` or ``daqp``
+    tol : solver tolerance (see lmpc_cli.solvers.gfdg)
+    max_iter : iteration cap per solve
+    """
+
+    Ts: float
+    Q: np.ndarray
+    R: np.ndarray
+    solver: str
+    tol: float
+    max_iter: int
+
+
+@dataclasses.dataclass(frozen=True)
+class GenerationConfig:
+    """Trajectory generation, eqs. (13)-(24).
+
+    T : interval length, s (Table I: 0.05)
+    N_pred : prediction window in intervals (Table I: 25)
+    Q_bar : (n, n) fit weight (states not specified get zero weight)
+    R_bar : (m, m) input-effort weight
+    beta : start weighting e^{-2 beta t} of the fit (13), 1/s;
+        0 is the paper's unweighted fit (../shared/notes/generation.md)
+    """
+
+    T: float
+    N_pred: int
+    Q_bar: np.ndarray
+    R_bar: np.ndarray
+    beta: float
+
+
+@dataclasses.dataclass(frozen=True)
+class LearningConfig:
+    """Iterative learning, eqs. (33)-(39).
+
+    Q_KF : (nv, nv) trial-to-trial process noise of (33)
+    R_KF : (n, n) measurement noise of the equation under (34)
+    P0 : (nv, nv) prior covariance of the first trial
+    T_v : fit interval length, s (Table I: 1)
+    r : regularization of (37) (Table I: 0.1)
+    """
+
+    Q_KF: np.ndarray
+    R_KF: np.ndarray
+    P0: np.ndarray
+    T_v: float
+    r: float
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyConfig:
+    """Flight safety limits.
+
+    box_min, box_max : (3,) allowed position box, m (absolute)
+    max_tilt : largest roll or pitch magnitude, rad
+    state_timeout_periods : periods without a fresh state before aborting
+    max_nonconverged : consecutive non-converged solves before aborting
+    """
+
+    box_min: np.ndarray
+    box_max: np.ndarray
+    max_tilt: float
+    state_timeout_periods: int
+    max_nonconverged: int
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything an experiment needs, validated."""
+
+    model: LinearModel
+    basis: Basis
+    controller: ControllerConfig
+    generation: GenerationConfig
+    learning: LearningConfig
+    safety: SafetyConfig
+    trajectory: dict
+    simulation: dict
+    seed: int
+    resolved: dict
+    source: str
+    base_dir: Path | None
+
+    def to_yaml(self) -> str:
+        """The fully resolved configuration as YAML text (embedded in artifacts)."""
+        return yaml.safe_dump(self.resolved, sort_keys=False)
+
+
+_SECTIONS = {"model", "basis", "controller", "generation", "trajectory", "learning",
+             "simulation", "safety", "seed", "name"}
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Read and validate a config file. Errors name the file and the field."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read ({exc})") from None
+    return load_config_text(text, source=str(path), base_dir=path.resolve().parent)
+
+
+def load_config_text(text: str, source: str = "<config>", base_dir: Path | None = None) -> ExperimentConfig:
+    """Parse YAML text and validate it (see :func:`load_config`)."""
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or "syntax error"
+        raise ConfigError(f"{source}: YAML syntax error{where}: {problem}") from None
+    if raw is None:
+        raise ConfigError(f"{source}: file is empty")
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{source}: expected a mapping of sections at the top level")
+    try:
+        return _build(raw, source, base_dir)
+    except ConfigError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+
+
+def _section(raw: Mapping, name: str, allowed: set[str]) -> dict:
+    sec = raw.get(name, {})
+    if sec is None:
+        sec = {}
+    if not isinstance(sec, Mapping):
+        raise ConfigError(f"{name}: expected a mapping, got {type(sec).__name__}")
+    unknown = set(sec) - allowed
+    if unknown:
+        raise ConfigError(f"{name}: unknown key {sorted(unknown)[0]!r}")
+    return dict(sec)
+
+
+def _weights(value: Any, names: tuple[str, ...], where: str, definite: bool) -> np.ndarray:
+    """A weight given as a full matrix, a diagonal list, or a {name: weight} mapping."""
+    if isinstance(value, Mapping):
+        diag = np.zeros(len(names))
+        for key, w in value.items():
+            if key not in names:
+                raise ConfigError(f"{where}: {key!r} is not one of {', '.join(names)}")
+            diag[names.index(key)] = nonnegative(w, f"{where}.{key}")
+        value = diag
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        value = np.full(len(names), float(value))  # a scalar: that multiple of the identity
+    return weight_matrix(value, where, len(names), definite)
+
+
+def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig:
+    unknown = set(raw) - _SECTIONS
+    if unknown:
+        raise ConfigError(f"unknown section {sorted(unknown)[0]!r}")
+    if "model" not in raw:
+        raise ConfigError("missing section 'model'")
+    model, model_resolved = model_from_mapping(raw["model"], base_dir=base_dir, where="model")
+    n, m, nv = model.n, model.m, model.nv
+
+    bsec = _section(raw, "basis", {"s", "lambda", "t_constraints"})
+    b = make_basis(bsec.get("s", 5), bsec.get("lambda", 5.0), bsec.get("t_constraints", "gauss-laguerre"))
+
+    csec = _section(raw, "controller", {"Ts", "Q", "R", "solver", "tol", "max_iter"})
+    is_fp = model.name == "flying_platform"
+    if not is_fp and ("Q" not in csec or "R" not in csec):
+        raise ConfigError("controller: Q and R are required for a user model")
+    Ts = positive(csec.get("Ts", 0.01), "controller.Ts")
+    Q = _weights(csec.get("Q", PAPER_Q), model.state_names, "controller.Q", True)
+    R = _weights(csec.get("R", PAPER_R), model.input_names, "controller.R", True)
+    solver = csec.get("solver", "gfdg")
+    if solver not in ("gfdg", "cvxpy", "daqp"):
+        raise ConfigError(f"controller.solver: expected 'gfdg', 'cvxpy' or 'daqp', got {solver!r}")
+    tol = positive(csec.get("tol", 1e-6), "controller.tol")
+    max_iter = positive(csec.get("max_iter", 2000), "controller.max_iter", integer=True)
+    controller = ControllerConfig(Ts, Q, R, solver, tol, max_iter)
+
+    gsec = _section(raw, "generation", {"T", "N_pred", "Q_bar", "R_bar", "beta"})
+    T = positive(gsec.get("T", 0.05), "generation.T")
+    ratio = T / Ts
+    if abs(ratio - round(ratio)) > 1e-9 * ratio:
+        raise ConfigError(f"generation.T: must be a whole multiple of controller.Ts = {Ts:g}, got {T:g}")
+    N_pred = positive(gsec.get("N_pred", 25), "generation.N_pred", integer=True)
+    Q_bar = _weights(gsec.get("Q_bar", [1e4] * n), model.state_names, "generation.Q_bar", False)
+    R_bar = _weights(gsec.get("R_bar", [1e-4] * m), model.input_names, "generation.R_bar", True)
+    beta = nonnegative(gsec.get("beta", 0.0), "generation.beta")
+    generation = GenerationConfig(T, N_pred, Q_bar, R_bar, beta)
+
+    lsec = _section(raw, "learning", {"Q_KF", "R_KF", "P0", "T_v", "r"})
+    Q_KF = _weights(lsec.get("Q_KF", [0.1] * nv), tuple(f"v{i + 1}" for i in range(nv)), "learning.Q_KF", False)
+    R_KF = _weights(lsec.get("R_KF", [1e-5] * n), model.state_names, "learning.R_KF", True)
+    P0 = _weights(lsec.get("P0", [1.0] * nv), tuple(f"v{i + 1}" for i in range(nv)), "learning.P0", True)
+    T_v = positive(lsec.get("T_v", 1.0), "learning.T_v")
+    r = nonnegative(lsec.get("r", 0.1), "learning.r")
+    learning = LearningConfig(Q_KF, R_KF, P0, T_v, r)
+
+    ssec = _section(raw, "safety", {"box_min", "box_max", "max_tilt", "state_timeout_periods",
+                                    "max_nonconverged"})
+    from .validate import as_array
+
+    box_min = as_array(ssec.get("box_min", [-2.0, -2.0, -1.0]), "safety.box_min", (3,))
+    box_max = as_array(ssec.get("box_max", [2.0, 2.0, 1.0]), "safety.box_max", (3,))
+    if np.any(box_min >= box_max):
+        raise ConfigError("safety: box_min must be below box_max in every axis")
+    max_tilt = positive(ssec.get("max_tilt", 0.6), "safety.max_tilt")
+    timeout = positive(ssec.get("state_timeout_periods", 3), "safety.state_timeout_periods", integer=True)
+    max_nc = positive(ssec.get("max_nonconverged", 50), "safety.max_nonconverged", integer=True)
+    safety = SafetyConfig(box_min, box_max, max_tilt, timeout, max_nc)
+
+    traj = raw.get("trajectory")
+    if traj is None:
+        raise ConfigError("missing section 'trajectory'")
+    if not isinstance(traj, Mapping):
+        raise ConfigError("trajectory: expected a mapping")
+    traj = dict(traj)
+    if traj.get("kind") == "file" and "path" in traj and base_dir is not None:
+        p = Path(str(traj["path"]))
+        traj["path"] = str(p if p.is_absolute() else (base_dir / p).resolve())
+
+    sim = raw.get("simulation", {}) or {}
+    if not isinstance(sim, Mapping):
+        raise ConfigError("simulation: expected a mapping")
+
+    seed = raw.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"seed: expected a non-negative integer, got {seed!r}")
+
+    resolved = {
+        "name": str(raw.get("name", Path(source).stem)),
+        "model": model_resolved,
+        "basis": {"s": b.s, "lambda": b.lam,
+                  "t_constraints": b.rule if b.rule != "explicit" else b.t_c.tolist()},
+        "controller": {"Ts": Ts, "Q": Q.tolist(), "R": R.tolist(), "solver": solver, "tol": tol,
+                       "max_iter": max_iter},
+        "generation": {"T": T, "N_pred": N_pred, "Q_bar": Q_bar.tolist(), "R_bar": R_bar.tolist(),
+                       "beta": beta},
+        "trajectory": traj,
+        "learning": {"Q_KF": Q_KF.tolist(), "R_KF": R_KF.tolist(), "P0": P0.tolist(), "T_v": T_v, "r": r},
+        "simulation": dict(sim),
+        "safety": {"box_min": box_min.tolist(), "box_max": box_max.tolist(), "max_tilt": max_tilt,
+                   "state_timeout_periods": timeout, "max_nonconverged": max_nc},
+        "seed": seed,
+    }
+    return ExperimentConfig(model, b, controller, generation, learning, safety, traj, dict(sim),
+                            seed, resolved, source, base_dir)

@@ -1,0 +1,173 @@
+"""The closed-loop flight: a plan tracked by the controller against a plant.
+
+A plant offers ``reset(x0)``, ``step(u_dev, Ts)``, ``measure()``,
+``true_state`` and ``applied_input`` (see :mod:`lmpc_cli.plants`). The loop
+records everything the ``lmpc.flight`` contract asks for, and ends the flight
+with status ``aborted`` and a reason when the state leaves the safety box,
+becomes non-finite, the solver fails for too many consecutive steps, or the
+user interrupts; the log up to that point is kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+
+import numpy as np
+
+from .artifacts import Flight, Plan
+from .config import ExperimentConfig
+from .errors import ConfigError, RunTimeFailure
+from .track import Tracker
+
+
+@dataclasses.dataclass(frozen=True)
+class FlyOptions:
+    """Options of one flight.
+
+    plant : ``sim`` (the nonlinear simulator for the Flying Platform, the
+        linear model otherwise) or ``linear`` (always the linear model)
+    controller : ``pmpc`` (the parametrized MPC)
+    solver : overrides the config's solver when not None
+    seed, trial : recorded in the log; the seed drives the plant's noise
+    ideal : fly without repeatable disturbances and noise (simulated plants)
+    """
+
+    plant: str = "sim"
+    controller: str = "pmpc"
+    solver: str | None = None
+    seed: int = 0
+    trial: int = 1
+    ideal: bool = False
+
+
+def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
+    """Construct the plant named by ``opts.plant`` for this config and plan."""
+    Ts = plan.Ts
+    if opts.plant == "sim" and cfg.model.name == "flying_platform":
+        from . import vehicle
+        from .plants import sim
+
+        params, _ = vehicle.params_from_mapping(cfg.resolved["model"], base_dir=cfg.base_dir)
+        if opts.ideal:
+            sim_cfg = sim.SimConfig.ideal()
+        else:
+            sim_cfg, _ = sim.sim_config_from_mapping(cfg.simulation)
+        return sim.Simulator(params, sim_cfg, seed=opts.seed)
+    if opts.plant in ("sim", "linear"):
+        from .plants.linear import LinearPlant
+
+        sim_sec = cfg.simulation or {}
+        noise = 0.0 if opts.ideal else sim_sec.get("noise_std", 0.0)
+        v = None if opts.ideal else sim_sec.get("disturbance")
+        try:
+            return LinearPlant(plan.model, Ts, noise_std=noise, v=v, seed=opts.seed)
+        except ValueError as exc:
+            raise ConfigError(f"simulation: {exc}") from None
+    raise ConfigError(f"--plant: expected 'sim' or 'linear', got {opts.plant!r}")
+
+
+def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
+        progress: Callable[[int, int], None] | None = None, plant=None) -> Flight:
+    """Fly ``plan`` in closed loop and return the flight log.
+
+    The returned log's status is ``completed`` or ``aborted`` (with the
+    reason); an abort is not an exception, so the log is always written.
+    """
+    if opts.controller != "pmpc":
+        raise ConfigError(f"--controller: expected 'pmpc', got {opts.controller!r}")
+    ctrl = cfg.controller
+    solver = opts.solver or ctrl.solver
+    tracker = Tracker(plan, ctrl.Q, ctrl.R, solver=solver, tol=ctrl.tol, max_iter=ctrl.max_iter)
+    plant = plant if plant is not None else make_plant(cfg, plan, opts)
+    K, n, m, Ts = plan.t.size, plan.model.n, plan.model.m, plan.Ts
+    X = np.full((K, n), np.nan)
+    Xt = np.full((K, n), np.nan)
+    U = np.full((K, m), np.nan)
+    solve_s = np.zeros(K)
+    step_s = np.zeros(K)
+    iters = np.zeros(K, dtype=np.int64)
+    conv = np.zeros(K, dtype=bool)
+    status, reason = "completed", ""
+    safety = cfg.safety
+    names = plan.model.state_names
+    pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
+    tilt = [names.index(c) for c in ("roll", "pitch")] if {"roll", "pitch"} <= set(names) else []
+    plant.reset(plan.x[0])
+    wall0 = time.perf_counter()
+    consecutive = 0
+    k_done = 0
+    perf = time.perf_counter
+    try:
+        for k in range(K):
+            t0 = perf()
+            x0 = plant.measure()
+            if not np.all(np.isfinite(x0)):
+                status, reason = "aborted", f"non-finite state estimate at t = {k * Ts:.2f} s"
+                break
+            ts = perf()
+            res = tracker.step(k, x0)
+            solve_s[k] = perf() - ts
+            u = res.u0
+            step_s[k] = perf() - t0
+            X[k], U[k], iters[k], conv[k] = x0, u, res.iterations, res.converged
+            Xt[k] = plant.true_state
+            k_done = k + 1
+            consecutive = 0 if res.converged else consecutive + 1
+            if consecutive >= safety.max_nonconverged:
+                status, reason = "aborted", (f"solver did not converge for {consecutive} consecutive steps "
+                                             f"(t = {k * Ts:.2f} s)")
+                break
+            if pos and (np.any(x0[pos] < safety.box_min) or np.any(x0[pos] > safety.box_max)):
+                status, reason = "aborted", f"position left the safety box at t = {k * Ts:.2f} s"
+                break
+            if tilt and np.any(np.abs(x0[tilt]) > safety.max_tilt):
+                status, reason = "aborted", f"tilt exceeded {safety.max_tilt:g} rad at t = {k * Ts:.2f} s"
+                break
+            try:
+                plant.step(u, Ts)
+            except RunTimeFailure as exc:
+                status, reason = "aborted", f"plant failure at t = {k * Ts:.2f} s: {exc}"
+                break
+            if progress is not None:
+                progress(k + 1, K)
+    except KeyboardInterrupt:
+        status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
+    wall = time.perf_counter() - wall0
+    sl = slice(0, k_done)
+    is_sim = not str(getattr(plant, "name", "sim")).startswith("udp")
+    return Flight(
+        plan_sha256=plan_sha256, plant=getattr(plant, "name", opts.plant), controller=opts.controller,
+        solver=solver, seed=opts.seed, trial=opts.trial, status=status, status_reason=reason,
+        t=plan.t[sl].copy(), x=X[sl], u=U[sl], x_ref=tracker.x_ref[sl].copy(), u_ref=tracker.u_ref[sl].copy(),
+        x_true=Xt[sl] if is_sim else None, solve_s=solve_s[sl], iterations=iters[sl], step_s=step_s[sl],
+        deadline_miss=np.zeros(k_done, dtype=bool), converged=conv[sl], config_yaml=cfg.to_yaml(),
+        model=plan.model, extra={"ideal": bool(opts.ideal), "wall_time_s": wall,
+                                 "realtime_factor": (k_done * Ts) / wall if wall > 0 else float("inf")})
+
+
+def tracking_errors(fl: Flight, plan: Plan | None = None) -> dict:
+    """RMS and maximum xy position error of a flight, in m.
+
+    Against the plan (``x_ref``) and, when the plan is given, against the
+    desired path over the task (where desired x, y are finite and inside
+    the task window). The flown path is ``x_true`` when recorded (simulated
+    plants), else the estimate ``x``.
+    """
+    names = fl.model.state_names if fl.model is not None else plan.model.state_names
+    ix, iy = names.index("x"), names.index("y")
+    xf = fl.x_true if fl.x_true is not None else fl.x
+    e_ref = np.hypot(xf[:, ix] - fl.x_ref[:, ix], xf[:, iy] - fl.x_ref[:, iy])
+    out = {"rms_ref_m": float(np.sqrt(np.mean(e_ref ** 2))), "max_ref_m": float(np.max(e_ref))}
+    if plan is not None:
+        K = fl.t.size
+        d = plan.desired_x[:K]
+        t0 = float(plan.stats.get("t_task_start", 0.0))
+        t1 = float(plan.stats.get("t_task_end", plan.t[-1]))
+        mask = np.isfinite(d[:, ix]) & np.isfinite(d[:, iy]) & (fl.t >= t0 - 1e-9) & (fl.t <= t1 + 1e-9)
+        e_des = np.hypot(xf[mask, ix] - d[mask, ix], xf[mask, iy] - d[mask, iy])
+        if e_des.size:
+            out["rms_des_m"] = float(np.sqrt(np.mean(e_des ** 2)))
+            out["max_des_m"] = float(np.max(e_des))
+    return out

@@ -1,0 +1,349 @@
+r"""Trajectory generation, Section III: eqs. (13)-(24), and replanning (40).
+
+For each interval j = 0, ..., N-1 (length T) the desired trajectory, shifted by
+the offsets x_b,j, is fitted over a window of N_pred intervals by feasible
+Laguerre trajectories, solving (19) subject to the dynamics (20) (or (40) with
+a learned disturbance), the continuity constraints (21)-(22) (replaced by (24)
+for j = 0) and the sampled input box (23). Only the first interval of each
+window is kept in the plan.
+
+Implementation: since A_x is invertible (no eigenvalue of A at -lambda), the
+dynamics constraint (20)/(40) is eliminated exactly,
+
+.. math:: \eta_{x,ref,j} = S_u \eta_{u,ref,j} + S_v \eta_{v,j}, \quad
+          S_u = -A_x^{-1} B_u,\; S_v = -A_x^{-1} G_v,
+
+leaving a strictly convex QP in eta_u with (21)/(24), (22) as equalities and
+(23) as bounds. Without active bounds it is one KKT solve; otherwise cvxpy
+(Clarabel) solves it and the active set it finds is polished by an exact KKT
+solve, so all equalities hold to rounding error.
+
+With ``beta > 0`` the integrand of (13) is weighted by e^{-2 beta t}, which
+keeps the problem's form (Gramian and projections of the weighted basis; see
+../shared/notes/generation.md); ``beta = 0`` is the paper's fit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+import numpy as np
+
+from . import basis
+from .artifacts import Learned, Plan
+from .config import ExperimentConfig
+from .errors import ArtifactError, ConfigError, InfeasibleError
+from .problem import dynamics_matrices
+from .trajectories import Desired, desired_from_mapping
+
+
+def generate(cfg: ExperimentConfig, learned: Learned | None = None,
+             progress: Callable[[int, int], None] | None = None) -> Plan:
+    """Generate the feasible plan of a config, interval by interval.
+
+    Parameters
+    ----------
+    cfg : the validated experiment configuration
+    learned : an ``lmpc.learned`` estimate; its eta_v enters the dynamics as (40)
+    progress : optional callable(done, total) called after each interval
+
+    Raises
+    ------
+    InfeasibleError : naming the interval and the binding constraint
+    """
+    t_start = time.perf_counter()
+    model, b, gen = cfg.model, cfg.basis, cfg.generation
+    n, m, nv, s, lam = model.n, model.m, model.nv, b.s, b.lam
+    T, N_pred, Ts = gen.T, gen.N_pred, cfg.controller.Ts
+    desired = desired_from_mapping(cfg.trajectory, model.state_names, base_dir=cfg.base_dir)
+    steps = int(round(T / Ts))
+    N = max(int(math.ceil(desired.duration / T - 1e-9)), 1)
+    spec = desired.specified
+    Q_bar = gen.Q_bar.copy()
+    Q_bar[~spec, :] = 0.0
+    Q_bar[:, ~spec] = 0.0
+    offsets = np.array([i for i in model.offset_states() if spec[i]], dtype=int)
+
+    W = N_pred * T
+    J = basis.gramian(s, lam, W, gen.beta)
+    A_x, B_u, G_v = dynamics_matrices(model, s, lam)
+    S_u = -np.linalg.solve(A_x, B_u)
+    S_v = -np.linalg.solve(A_x, G_v)
+    QJ = np.kron(Q_bar, J)
+    H = S_u.T @ QJ @ S_u + np.kron(gen.R_bar, J)
+    H = 0.5 * (H + H.T)
+    E0 = np.kron(np.eye(n), basis.tau0(s, lam)[None, :])
+    U0 = np.kron(np.eye(m), basis.tau0(s, lam)[None, :])
+    ET = np.kron(np.eye(n), basis.tau(T, s, lam)[None, :])
+    UT = np.kron(np.eye(m), basis.tau(T, s, lam)[None, :])
+    T_c = np.atleast_2d(basis.tau(b.t_c, s, lam))
+    F = np.kron(np.eye(m), T_c)
+    lb, ub = np.repeat(model.u_min, T_c.shape[0]), np.repeat(model.u_max, T_c.shape[0])
+
+    eta_v_all = np.zeros((N, nv * s))
+    if learned is not None:
+        from .learn import disturbance_at
+
+        check_learned(learned, cfg, N * steps)
+        eta_v_all = np.asarray(disturbance_at(learned.eta_v, learned.T_v, np.arange(N) * T, s, lam))
+
+    eta_x = np.zeros((N, n * s))
+    eta_u = np.zeros((N, m * s))
+    x_b = np.zeros((N, n))
+    x0_des = np.nan_to_num(desired.x[0], nan=0.0)
+    n_box = 0
+    for j in range(N):
+        t_j = j * T
+        x_b[j, offsets] = desired.at(np.array([t_j + W]))[0, offsets]
+        Xbar = _window_projection(desired, t_j, W, x_b[j], spec, s, lam, gen.beta)  # (n, s)
+        c_x = (Q_bar @ Xbar).reshape(-1)  # (Q_bar kron I_s) vec(Xbar)
+        ev = eta_v_all[j]
+        f = S_u.T @ (QJ @ (S_v @ ev) - c_x)
+        if j == 0:
+            C = E0 @ S_u
+            d = x0_des - x_b[0] - E0 @ (S_v @ ev)  # (24)
+        else:
+            x_end = ET @ eta_x[j - 1] + x_b[j - 1]
+            u_end = UT @ eta_u[j - 1]
+            C = np.vstack([E0 @ S_u, U0])
+            d = np.concatenate([x_end - x_b[j] - E0 @ (S_v @ ev), u_end])  # (21), (22)
+        eu = _solve_interval(H, f, C, d, F, lb, ub)
+        if eu is None or np.any(F @ eu > ub + 1e-9) or np.any(F @ eu < lb - 1e-9):
+            raise InfeasibleError(_diagnose(C, d, F, lb, ub, j, t_j, model, b.t_c, H))
+        n_box += int(np.any(np.isclose(F @ eu, lb, atol=1e-9) | np.isclose(F @ eu, ub, atol=1e-9)))
+        eta_u[j] = eu
+        eta_x[j] = S_u @ eu + S_v @ ev
+        if progress is not None:
+            progress(j + 1, N)
+
+    t = np.arange(N * steps) * Ts
+    x, u = sample_plan(eta_x, eta_u, x_b, T, t, s, lam)
+    d_x = desired.at(t)
+    weight = np.diag(Q_bar).copy()
+    plan = Plan(model, s, lam, b.t_c.copy(), b.rule, T, N_pred, Ts, eta_x, eta_u, eta_v_all, x_b, t, x, u,
+                t.copy(), d_x, weight, cfg.to_yaml())
+    stats = verify_plan(plan)
+    stats.update(fit_errors(plan, desired))
+    stats["intervals_with_active_box"] = n_box
+    stats["generation_time_s"] = time.perf_counter() - t_start
+    stats["beta"] = gen.beta
+    stats["t_task_start"], stats["t_task_end"] = desired.t_task
+    stats["learned"] = learned is not None
+    return Plan(**{**plan.__dict__, "stats": stats})
+
+
+def check_learned(learned: Learned, cfg: ExperimentConfig, K: int) -> None:
+    """Refuse a learned estimate that belongs to another model, basis or trajectory."""
+    model = cfg.model
+    if learned.model_fingerprint != model.fingerprint() or learned.G.shape != model.G.shape \
+            or not np.allclose(learned.G, model.G):
+        raise ArtifactError("disturbance: learned for another model (A, B, G or bounds differ)")
+    if learned.s != cfg.basis.s or not np.isclose(learned.lam, cfg.basis.lam):
+        raise ArtifactError(f"disturbance: learned with s={learned.s}, lambda={learned.lam:g}; "
+                            f"this config has s={cfg.basis.s}, lambda={cfg.basis.lam:g}")
+    if not np.isclose(learned.Ts, cfg.controller.Ts):
+        raise ArtifactError(f"disturbance: learned at Ts={learned.Ts:g}, this config has Ts={cfg.controller.Ts:g}")
+    if learned.v_mean.shape[0] != K:
+        raise ArtifactError(f"disturbance: learned on a trajectory of {learned.v_mean.shape[0]} samples, "
+                            f"this plan has {K}")
+
+
+def _window_projection(desired: Desired, t_j: float, W: float, x_b: np.ndarray, spec: np.ndarray,
+                       s: int, lam: float, beta: float) -> np.ndarray:
+    r"""(n, s) rows ``int_0^W e^{-2 beta t} xbar_j,i(t) tau(t) dt`` for the specified states, eq. (16).
+
+    ``xbar_j(t) = x_des(t + jT) - x_b,j`` (Section III), linear between the
+    desired samples and held after the last one; zero rows for unspecified states.
+    """
+    eps = 1e-9 * max(1.0, t_j + W)  # keep samples off the ends: t - t_j must stay increasing
+    inside = desired.t[(desired.t > t_j + eps) & (desired.t < t_j + W - eps)]
+    tw = np.concatenate([[t_j], inside, [t_j + W]])
+    xw = desired.at(tw)
+    out = np.zeros((desired.x.shape[1], s))
+    idx = np.flatnonzero(spec)
+    if idx.size:
+        out[idx] = basis.piecewise_linear_projection(tw - t_j, xw[:, idx] - x_b[idx], s, lam, beta)
+    return out
+
+
+def _solve_interval(H, f, C, d, F, lb, ub) -> np.ndarray | None:
+    """Solve min 1/2 e^T H e + f^T e s.t. C e = d, lb <= F e <= ub; None if infeasible.
+
+    Without active bounds: one KKT solve. Otherwise the equalities are
+    eliminated on the null space of C (``e = e_p + Z y``, so they hold to
+    rounding error whatever the QP solver's accuracy), the box-constrained QP
+    in y is solved by cvxpy/Clarabel, and its active set is polished by an
+    exact KKT solve.
+    """
+    e = _kkt(H, f, C, d)
+    if e is not None and np.all(F @ e <= ub + 1e-10) and np.all(F @ e >= lb - 1e-10):
+        return e
+    import cvxpy as cp
+    import scipy.linalg
+
+    e_p = np.linalg.lstsq(C, d, rcond=None)[0]
+    if np.max(np.abs(C @ e_p - d)) > 1e-8 * max(1.0, float(np.max(np.abs(d)))):
+        return None
+    Z = scipy.linalg.null_space(C)
+    Hr = Z.T @ H @ Z
+    Hr = 0.5 * (Hr + Hr.T)
+    fr = Z.T @ (H @ e_p + f)
+    Fr, c0 = F @ Z, F @ e_p
+    y = cp.Variable(Z.shape[1])
+    scale = max(1.0, float(np.max(np.abs(ub - lb))))
+    for widen in (0.0, 1e-9 * scale):  # Clarabel may call a box met to rounding error infeasible
+        prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(y, cp.psd_wrap(Hr)) + fr @ y),
+                          [Fr @ y <= ub - c0 + widen, Fr @ y >= lb - c0 - widen])
+        try:
+            prob.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError:
+            continue
+        if y.value is not None and prob.status in ("optimal", "optimal_inaccurate"):
+            break
+    else:
+        return None
+    e = e_p + Z @ np.asarray(y.value)
+    # polish: fix the active bounds and solve the KKT system exactly
+    w = F @ e
+    at_lb = np.abs(w - lb) <= 1e-6 * scale
+    at_ub = np.abs(w - ub) <= 1e-6 * scale
+    Ca = np.vstack([C, F[at_lb], F[at_ub]])
+    da = np.concatenate([d, lb[at_lb], ub[at_ub]])
+    ep = _kkt(H, f, Ca, da)
+    if ep is not None and np.all(F @ ep <= ub + 1e-10) and np.all(F @ ep >= lb - 1e-10):
+        return ep
+    # keep the null-space solution, moved the last bit inside the box along Z
+    viol = np.maximum(w - ub, lb - w)
+    if np.max(viol) <= 0:
+        return e
+    dy = np.linalg.lstsq(Fr, np.clip(w, lb, ub) - w, rcond=None)[0]
+    return e + Z @ dy
+
+
+def _kkt(H: np.ndarray, f: np.ndarray, C: np.ndarray, d: np.ndarray) -> np.ndarray | None:
+    """Exact solution of the equality-constrained QP, or None if C is rank deficient."""
+    k = C.shape[0]
+    K = np.block([[H, C.T], [C, np.zeros((k, k))]])
+    rhs = np.concatenate([-f, d])
+    tol = 1e-8 * max(1.0, float(np.max(np.abs(rhs))))
+    try:
+        sol = np.linalg.solve(K, rhs)
+    except np.linalg.LinAlgError:
+        sol = None
+    if sol is None or not np.all(np.isfinite(sol)) or np.max(np.abs(K @ sol - rhs)) > tol:
+        # nearly singular H (large s with a strongly weighted window): least squares
+        sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        if not np.all(np.isfinite(sol)) or np.max(np.abs(K @ sol - rhs)) > tol:
+            return None
+    return sol[: H.shape[0]]
+
+
+def _diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H) -> str:
+    """Name the binding constraint of an infeasible interval."""
+    import cvxpy as cp
+
+    where = f"interval j={j} (t = {t_j:.3f} s) is infeasible"
+    x = cp.Variable(F.shape[1])
+    slack = cp.Variable(F.shape[0], nonneg=True)
+    prob = cp.Problem(cp.Minimize(cp.sum(slack)), [C @ x == d, F @ x <= ub + slack, F @ x >= lb - slack])
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError:
+        prob = None
+    if prob is None or prob.status not in ("optimal", "optimal_inaccurate"):
+        return f"{where}: the continuity constraints (21)-(22)/(24) cannot be met by the model"
+    w = F @ x.value
+    k = int(np.argmax(slack.value))
+    if slack.value[k] <= 1e-8 * max(1.0, float(np.max(np.abs(ub - lb)))):
+        return (f"interval j={j} (t = {t_j:.3f} s): the fit (19) is numerically ill-conditioned (Hessian "
+                f"condition number {np.linalg.cond(H):.1e}); reduce basis.s or generation.beta")
+    s_c = len(t_c)
+    inp, inst = divmod(k, s_c)
+    side = "u_max" if w[k] > ub[k] else "u_min"
+    return (f"{where}: the input box (23) binds: {model.input_names[inp]} at t_i = {t_c[inst]:.3f} s needs "
+            f"{slack.value[k]:.3g} {model.input_units[inp]} beyond {side}")
+
+
+def sample_plan(eta_x: np.ndarray, eta_u: np.ndarray, x_b: np.ndarray, T: float, t: np.ndarray,
+                s: int, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""Evaluate a plan at times ``t`` (the plan's meaning in ../shared/ARTIFACTS.md).
+
+    .. math:: x(t) = (I_n\otimes\tau(t - jT))^T\eta_{x,j} + x_{b,j},\quad
+              u(t) = (I_m\otimes\tau(t - jT))^T\eta_{u,j},\quad jT \le t < (j+1)T
+
+    Times past the last interval use the last interval. Returns (K, n), (K, m).
+    """
+    N = eta_x.shape[0]
+    j = np.clip(np.floor(t / T + 1e-9).astype(int), 0, N - 1)
+    tau_t = basis.tau(t - j * T, s, lam)  # (K, s)
+    n, m = x_b.shape[1], eta_u.shape[1] // s
+    x = np.einsum("ks,kns->kn", tau_t, eta_x[j].reshape(-1, n, s)) + x_b[j]
+    u = np.einsum("ks,kms->km", tau_t, eta_u[j].reshape(-1, m, s))
+    return x, u
+
+
+def verify_plan(plan: Plan) -> dict:
+    """Residuals of a plan: dynamics (20)/(40), continuity (21)-(22), box (23), sampling.
+
+    Returns a dict of floats: ``dynamics_residual`` (inf-norm, scaled by the
+    largest coefficient), ``state_continuity``, ``input_continuity``,
+    ``box_violation_instants`` (at the t_i), ``box_violation_between`` (the
+    largest violation of the box over the kept part [0, T) of every interval,
+    on a 1 ms grid) and ``sampling_error`` (plan/x vs the coefficients).
+    """
+    model, s, lam, T = plan.model, plan.s, plan.lam, plan.T
+    A_x, B_u, G_v = dynamics_matrices(model, s, lam)
+    scale = max(float(np.max(np.abs(plan.eta_x))), float(np.max(np.abs(plan.eta_u))), 1e-300)
+    dyn = (plan.eta_x @ A_x.T + plan.eta_u @ B_u.T + plan.eta_v @ G_v.T)
+    n, m = model.n, model.m
+    ET = np.kron(np.eye(n), basis.tau(T, s, lam)[None, :])
+    E0 = np.kron(np.eye(n), basis.tau0(s, lam)[None, :])
+    UT = np.kron(np.eye(m), basis.tau(T, s, lam)[None, :])
+    U0 = np.kron(np.eye(m), basis.tau0(s, lam)[None, :])
+    sc = (plan.eta_x[1:] @ E0.T + plan.x_b[1:]) - (plan.eta_x[:-1] @ ET.T + plan.x_b[:-1])
+    ic = plan.eta_u[1:] @ U0.T - plan.eta_u[:-1] @ UT.T
+    T_c = np.atleast_2d(basis.tau(plan.t_constraints, s, lam))
+    F = np.kron(np.eye(m), T_c)
+    w = plan.eta_u @ F.T
+    lbw = np.repeat(model.u_min, T_c.shape[0])
+    ubw = np.repeat(model.u_max, T_c.shape[0])
+    v_inst = float(np.max(np.maximum(np.maximum(lbw - w, w - ubw), 0.0)))
+    tg = np.arange(0.0, T, 1e-3)
+    ug = np.einsum("ks,jms->jkm", basis.tau(tg, s, lam), plan.eta_u.reshape(plan.N, m, s))
+    v_between = float(np.max(np.maximum(np.maximum(model.u_min - ug, ug - model.u_max), 0.0)))
+    xs, us = sample_plan(plan.eta_x, plan.eta_u, plan.x_b, T, plan.t, s, lam)
+    return {
+        "dynamics_residual": float(np.max(np.abs(dyn)) / scale),
+        "state_continuity": float(np.max(np.abs(sc))) if sc.size else 0.0,
+        "input_continuity": float(np.max(np.abs(ic))) if ic.size else 0.0,
+        "box_violation_instants": v_inst,
+        "box_violation_between": v_between,
+        "sampling_error": float(max(np.max(np.abs(xs - plan.x)), np.max(np.abs(us - plan.u)))),
+    }
+
+
+def fit_errors(plan: Plan, desired: Desired) -> dict:
+    """Distance between the feasible and the desired path in the xy-plane (if x, y exist).
+
+    ``rms_xy_task_m``/``max_xy_task_m`` over the task proper (lead-in/out
+    excluded), ``rms_xy_all_m`` over the whole plan; plus ``rms_fit`` per
+    specified state over the task, in the state's unit.
+    """
+    names = plan.model.state_names
+    t0, t1 = desired.t_task
+    task = (plan.t >= t0 - 1e-9) & (plan.t <= t1 + 1e-9)
+    out: dict = {}
+    err = plan.x - plan.desired_x
+    if "x" in names and "y" in names:
+        ix, iy = names.index("x"), names.index("y")
+        dxy = np.hypot(err[:, ix], err[:, iy])
+        if np.all(np.isfinite(dxy)):
+            out["rms_xy_task_m"] = float(np.sqrt(np.mean(dxy[task] ** 2)))
+            out["max_xy_task_m"] = float(np.max(dxy[task]))
+            out["rms_xy_all_m"] = float(np.sqrt(np.mean(dxy ** 2)))
+    spec = np.flatnonzero(desired.specified)
+    out["rms_fit_states"] = ",".join(names[i] for i in spec)
+    out["rms_fit"] = np.sqrt(np.mean(err[task][:, spec] ** 2, axis=0)) if spec.size else np.zeros(0)
+    return out

@@ -1,0 +1,276 @@
+"""The pipeline's stages: read artifacts, call the library, write artifacts.
+
+Each function here is what one CLI command does; the CLI only parses options
+and reports. Stages meet only through the HDF5 artifacts of
+:mod:`lmpc_cli.artifacts`, so each can be run, tested and replaced alone.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import yaml
+
+from . import artifacts as art
+from .config import ExperimentConfig, load_config, load_config_text
+from .errors import ArtifactError, ConfigError
+
+Progress = Callable[[int, int], None] | None
+
+
+def config_of(path: str | Path, yaml_text: str) -> ExperimentConfig:
+    """The configuration embedded in an artifact, validated again."""
+    try:
+        return load_config_text(yaml_text, source=f"{path} (embedded config)")
+    except ConfigError as exc:
+        raise ArtifactError(str(exc)) from None
+
+
+def trajectory_key(cfg: ExperimentConfig, K: int) -> str:
+    """Identifies a trajectory across trials: the desired trajectory, T, Ts and length."""
+    key = {"trajectory": cfg.resolved["trajectory"], "T": cfg.generation.T, "Ts": cfg.controller.Ts, "K": K}
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------- generate
+
+
+def run_generate(config: str | Path, out: str | Path, disturbance: str | Path | None = None,
+                 progress: Progress = None) -> art.Plan:
+    """``lmpc generate``: Section III, (40) with a learned disturbance."""
+    from .generate import generate
+
+    cfg = load_config(config)
+    learned = art.read_learned(disturbance) if disturbance is not None else None
+    if learned is not None:
+        K_plan = _plan_length(cfg)
+        key = trajectory_key(cfg, K_plan)
+        if learned.trajectory_key and learned.trajectory_key != key:
+            raise ArtifactError(f"{disturbance}: learned on another trajectory than {config} describes")
+    plan = generate(cfg, learned=learned, progress=progress)
+    art.write_plan(out, plan)
+    return plan
+
+
+def _plan_length(cfg: ExperimentConfig) -> int:
+    import math
+
+    from .trajectories import desired_from_mapping
+
+    d = desired_from_mapping(cfg.trajectory, cfg.model.state_names, base_dir=cfg.base_dir)
+    N = max(int(math.ceil(d.duration / cfg.generation.T - 1e-9)), 1)
+    return N * int(round(cfg.generation.T / cfg.controller.Ts))
+
+
+# ----------------------------------------------------------------------------- fly
+
+
+def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controller: str = "pmpc",
+            solver: str | None = None, seed: int | None = None, trial: int = 1,
+            config: str | Path | None = None, ideal: bool = False, progress: Progress = None) -> art.Flight:
+    """``lmpc fly``: Section IV in closed loop; writes the flight log even when aborted."""
+    from .fly import FlyOptions, fly
+
+    plan = art.read_plan(plan_path)
+    if config is not None:
+        cfg = load_config(config)
+        if cfg.model.fingerprint() != plan.model.fingerprint():
+            raise ArtifactError(f"{plan_path}: plan was made for another model than {config} describes "
+                                f"({plan.model.name}, n={plan.model.n}, m={plan.model.m}); regenerate it")
+    else:
+        cfg = config_of(plan_path, plan.config_yaml)
+        if cfg.model.fingerprint() != plan.model.fingerprint():
+            raise ArtifactError(f"{plan_path}: the plan's model does not match its embedded configuration")
+    if not np.isclose(cfg.controller.Ts, plan.Ts):
+        raise ArtifactError(f"{plan_path}: plan made for Ts={plan.Ts:g}, the configuration has "
+                            f"Ts={cfg.controller.Ts:g}")
+    seed = cfg.seed * 1000 + trial if seed is None else seed
+    opts = FlyOptions(plant=plant, controller=controller, solver=solver, seed=seed, trial=trial, ideal=ideal)
+    flight = fly(plan, art.sha256(plan_path), cfg, opts, progress=progress)
+    art.write_flight(out, flight, plan.model)
+    return flight
+
+
+# ----------------------------------------------------------------------------- learn
+
+
+def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None = None) -> art.Learned:
+    """``lmpc learn``: Algorithm 1, the Kalman filter (33)-(36) and the fit (37)-(39)."""
+    from . import learn
+
+    fl = art.read_flight(flight_path)
+    if fl.model is None:
+        raise ArtifactError(f"{flight_path}: flight log has no model group")
+    if fl.status != "completed":
+        raise ArtifactError(f"{flight_path}: flight was {fl.status} ({fl.status_reason}); "
+                            "learning needs a completed trial")
+    cfg = config_of(flight_path, fl.config_yaml)
+    model, Ts, K = fl.model, cfg.controller.Ts, fl.t.size
+    key = trajectory_key(cfg, K)
+    Ad, Bd, Gd = learn.discretize(model.A, model.B, model.G, Ts)
+    lc = cfg.learning
+    if prior is not None:
+        pr = art.read_learned(prior)
+        if pr.model_fingerprint != model.fingerprint():
+            raise ArtifactError(f"{prior}: prior was learned for another model")
+        if pr.v_mean.shape[0] != K:
+            raise ArtifactError(f"{prior}: prior covers {pr.v_mean.shape[0]} samples, the flight {K}: "
+                                "another trajectory length")
+        if pr.trajectory_key and pr.trajectory_key != key:
+            raise ArtifactError(f"{prior}: prior was learned on another trajectory than {flight_path}")
+        if pr.flight_sha256 == art.sha256(flight_path):
+            raise ArtifactError(f"{prior}: already contains {flight_path}; learning it twice would "
+                                "double-count the trial")
+        v_m, P_m = learn.kalman_trial(pr.v_mean, pr.v_var, fl.x, fl.u, Ad, Bd, Gd, lc.Q_KF, lc.R_KF,
+                                      first_trial=False)
+        trial = pr.trial + 1
+    else:
+        v0, P0 = learn.initial_prior(K, model.nv, lc.P0)
+        v_m, P_m = learn.kalman_trial(v0, P0, fl.x, fl.u, Ad, Bd, Gd, lc.Q_KF, lc.R_KF, first_trial=True)
+        trial = 1
+    # the last sample has no measurement (z needs x[k+1]); hold the last measured estimate over it
+    v_fit = v_m.copy()
+    if K >= 2:
+        v_fit[-1] = v_m[-2]
+    eta_v = learn.fit_disturbance(v_fit, Ts, lc.T_v, lc.r, cfg.basis.s, cfg.basis.lam)
+    lr = art.Learned(trial=trial, T_v=lc.T_v, r=lc.r, flight_sha256=art.sha256(flight_path), G=model.G,
+                     v_mean=v_m, v_var=P_m, eta_v=eta_v, s=cfg.basis.s, lam=cfg.basis.lam, Ts=Ts,
+                     model_fingerprint=model.fingerprint(), config_yaml=cfg.to_yaml(), trajectory_key=key)
+    art.write_learned(out, lr)
+    return lr
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def trial_dirs(run_dir: Path) -> list[tuple[int, Path]]:
+    """The ``trial_K`` folders of a run, sorted by K."""
+    out = []
+    for p in run_dir.glob("trial_*"):
+        if p.is_dir() and p.name[6:].isdigit():
+            out.append((int(p.name[6:]), p))
+    return sorted(out)
+
+
+def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
+    """``lmpc report``: summary.json, summary.md and the figures of a trial loop."""
+    from .fly import tracking_errors
+    from .plots import plot_report
+
+    run_dir = Path(run_dir)
+    trials = trial_dirs(run_dir)
+    if not trials:
+        raise ConfigError(f"{run_dir}: no trial_K folders with flights")
+    rows = []
+    for k, d in trials:
+        fpath = d / "flight.h5"
+        ppath = d / "plan.h5"
+        if not fpath.exists():
+            continue
+        fl = art.read_flight(fpath)
+        plan = art.read_plan(ppath)
+        err = tracking_errors(fl, plan)
+        rows.append({
+            "trial": k, "status": fl.status,
+            "rms_xy_mm": 1e3 * err.get("rms_des_m", np.nan), "max_xy_mm": 1e3 * err.get("max_des_m", np.nan),
+            "rms_xy_vs_plan_mm": 1e3 * err["rms_ref_m"],
+            "solve_median_us": 1e6 * float(np.median(fl.solve_s)),
+            "solve_p99_us": 1e6 * float(np.percentile(fl.solve_s, 99)),
+            "step_median_us": 1e6 * float(np.median(fl.step_s)),
+            "nonconverged": fl.n_nonconverged,
+            "plan_fit_rms_xy_mm": 1e3 * float(plan.stats.get("rms_xy_task_m", np.nan)),
+        })
+    if not rows:
+        raise ConfigError(f"{run_dir}: no flight.h5 in any trial folder")
+    summary = {"run": str(run_dir), "trials": rows}
+    if len(rows) > 1:
+        summary["ratio_last_to_first_rms"] = rows[-1]["rms_xy_mm"] / rows[0]["rms_xy_mm"]
+    _atomic_text(run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
+    _atomic_text(run_dir / "summary.md", summary_markdown(summary))
+    summary["figures"] = [str(p) for p in plot_report(run_dir, run_dir, pdf=pdf)]
+    return summary
+
+
+def summary_markdown(summary: dict) -> str:
+    """The per-trial table of a run as markdown."""
+    lines = [f"# Trial loop: {summary['run']}", "",
+             "| trial | RMS xy error (mm) | max xy error (mm) | RMS vs plan (mm) | solve median (us) "
+             "| solve p99 (us) | step median (us) | non-converged | status |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in summary["trials"]:
+        lines.append(f"| {r['trial']} | {r['rms_xy_mm']:.2f} | {r['max_xy_mm']:.2f} | {r['rms_xy_vs_plan_mm']:.2f} "
+                     f"| {r['solve_median_us']:.1f} | {r['solve_p99_us']:.1f} | {r['step_median_us']:.1f} "
+                     f"| {r['nonconverged']} | {r['status']} |")
+    if "ratio_last_to_first_rms" in summary:
+        lines += ["", f"RMS error of the last trial / first trial: {summary['ratio_last_to_first_rms']:.3f}"]
+    return "\n".join(lines) + "\n"
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+# ----------------------------------------------------------------------------- info
+
+
+def describe(path: str | Path) -> dict:
+    """Key facts of any lmpc artifact (for ``lmpc info``)."""
+    path = Path(path)
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            schema = f.attrs.get("schema")
+    except OSError:
+        raise ArtifactError(f"{path}: not a readable HDF5 file (truncated or not HDF5)") from None
+    schema = schema.decode() if isinstance(schema, bytes) else schema
+    if schema == art.PLAN:
+        p = art.read_plan(path)
+        out = {"schema": schema, "model": p.model.name, "n": p.model.n, "m": p.model.m, "N": p.N,
+               "K": p.t.size, "T": p.T, "Ts": p.Ts, "N_pred": p.N_pred, "s": p.s, "lambda": p.lam}
+        out.update({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in p.stats.items()})
+        return out
+    if schema == art.FLIGHT:
+        fl = art.read_flight(path)
+        from .fly import tracking_errors
+
+        out = {"schema": schema, "status": fl.status, "status_reason": fl.status_reason, "trial": fl.trial,
+               "seed": fl.seed, "solver": fl.solver, "plant": fl.plant, "K": fl.t.size,
+               "nonconverged": fl.n_nonconverged,
+               "solve_median_us": 1e6 * float(np.median(fl.solve_s)) if fl.t.size else None,
+               "solve_p99_us": 1e6 * float(np.percentile(fl.solve_s, 99)) if fl.t.size else None,
+               "step_median_us": 1e6 * float(np.median(fl.step_s)) if fl.t.size else None,
+               "iterations_median": float(np.median(fl.iterations)) if fl.t.size else None,
+               "iterations_max": int(np.max(fl.iterations)) if fl.t.size else None}
+        if fl.t.size and fl.model is not None and {"x", "y"} <= set(fl.model.state_names):
+            out.update(tracking_errors(fl))
+        for k in ("wall_time_s", "realtime_factor", "deadline_misses"):
+            if k in fl.extra:
+                out[k] = fl.extra[k]
+        return out
+    if schema == art.LEARNED:
+        lr = art.read_learned(path)
+        return {"schema": schema, "trial": lr.trial, "T_v": lr.T_v, "r": lr.r, "K": lr.v_mean.shape[0],
+                "N_v": lr.eta_v.shape[0], "nv": lr.G.shape[1],
+                "v_mean_abs_max": float(np.max(np.abs(lr.v_mean)))}
+    art.open_artifact(path, art.PLAN)  # raises the right message for foreign files
+    raise ArtifactError(f"{path}: unknown schema {schema!r}")
+
+
+def dump_yaml(d: dict) -> str:
+    return yaml.safe_dump(d, sort_keys=False)

@@ -1,0 +1,265 @@
+"""Desired trajectories x_des(t) of Section III, sampled on a time grid.
+
+A desired trajectory is a pair ``(t, x)``: sample times (K,) in s starting at
+0, and states (K, n) in the model's state order and units, NaN where a state
+is not specified (its weight in Q-bar is then zero, as Section III says).
+Between samples the trajectory is linear (that is how the generation
+integrals (16) are computed, exactly); after the last sample it is held.
+
+Built-in shapes (the Flying Platform's state names are required for them):
+``circle`` (the paper's experiment: 20 cm diameter in 6 s, counter-clockwise,
+starting from the origin), ``figure8``, ``pulse`` (the sinusoidal x-pulse of
+Fig. 2), ``step`` (a hover step) and ``file`` (CSV or HDF5 samples of any
+subset of the states). Every shape may have a hover ``lead_in`` and
+``lead_out`` (s), during which the vehicle is asked to hold its position.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from .errors import ConfigError
+
+#: sample period of the built-in shapes; the generation integrals are exact
+#: for the piecewise-linear interpolant, whose error is O(dt^2 |x''|) (~1e-8 m here)
+DT_FINE = 1e-3
+
+
+@dataclasses.dataclass(frozen=True)
+class Desired:
+    """A sampled desired trajectory.
+
+    Attributes
+    ----------
+    t : (K,) sample times, s, strictly increasing, t[0] = 0
+    x : (K, n) desired states (NaN where not specified)
+    t_task : (2,) start and end of the task proper (without lead-in/out), s
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    t_task: tuple[float, float]
+
+    @property
+    def specified(self) -> np.ndarray:
+        """(n,) bool: states given (finite) at every sample."""
+        return np.all(np.isfinite(self.x), axis=0)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """Linear interpolation at times ``t`` (held beyond the ends): (len(t), n)."""
+        t = np.asarray(t, dtype=float)
+        out = np.full((t.size, self.x.shape[1]), np.nan)
+        for i in np.flatnonzero(self.specified):
+            out[:, i] = np.interp(t, self.t, self.x[:, i])
+        return out
+
+
+_SHAPE_KEYS = {
+    "circle": {"diameter", "period", "revolutions", "direction"},
+    "figure8": {"size", "period"},
+    "pulse": {"amplitude", "duration", "axis"},
+    "step": {"dx", "dy", "dz", "hold"},
+    "file": {"path"},
+}
+_COMMON_KEYS = {"kind", "lead_in", "lead_out", "specify_z", "specify_yaw"}
+
+
+def desired_from_mapping(cfg: Mapping[str, Any], state_names: tuple[str, ...],
+                         base_dir: Path | None = None, where: str = "trajectory") -> Desired:
+    """Build the desired trajectory named by a config's ``trajectory`` section."""
+    if not isinstance(cfg, Mapping):
+        raise ConfigError(f"{where}: expected a mapping")
+    kind = cfg.get("kind")
+    if kind not in _SHAPE_KEYS:
+        raise ConfigError(f"{where}.kind: expected one of {sorted(_SHAPE_KEYS)}, got {kind!r}")
+    unknown = set(cfg) - _SHAPE_KEYS[kind] - _COMMON_KEYS
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r} for kind {kind!r}")
+    lead_in = _nonneg(cfg.get("lead_in", 0.0), f"{where}.lead_in")
+    lead_out = _nonneg(cfg.get("lead_out", 0.0), f"{where}.lead_out")
+    if kind == "file":
+        if "path" not in cfg:
+            raise ConfigError(f"{where}: missing key 'path'")
+        path = Path(cfg["path"])
+        if base_dir is not None and not path.is_absolute():
+            path = base_dir / path
+        t, x = load_samples(path, state_names)
+    else:
+        needed = {"x", "y", "z", "yaw"}
+        if not needed <= set(state_names):
+            raise ConfigError(f"{where}.kind: built-in shape {kind!r} needs states named x, y, z and yaw; "
+                              "use kind 'file' for this model")
+        t, pos = _shape(kind, cfg, where)
+        x = np.full((t.size, len(state_names)), np.nan)
+        names = list(state_names)
+        for col, name in enumerate(("x", "y")):
+            x[:, names.index(name)] = pos[:, col]
+        if cfg.get("specify_z", True):
+            x[:, names.index("z")] = pos[:, 2]
+        if cfg.get("specify_yaw", True):
+            x[:, names.index("yaw")] = 0.0
+    return with_leads(t, x, lead_in, lead_out)
+
+
+def with_leads(t: np.ndarray, x: np.ndarray, lead_in: float, lead_out: float) -> Desired:
+    """Prepend and append hovers at the first/last sample (NaN states stay NaN)."""
+    t = np.asarray(t, dtype=float) - float(t[0])
+    parts_t, parts_x = [], []
+    if lead_in > 0:
+        k = max(int(round(lead_in / DT_FINE)), 1)
+        parts_t.append(np.linspace(0.0, lead_in, k, endpoint=False))
+        parts_x.append(np.repeat(x[:1], k, axis=0))
+    parts_t.append(t + lead_in)
+    parts_x.append(x)
+    if lead_out > 0:
+        k = max(int(round(lead_out / DT_FINE)), 1)
+        parts_t.append(t[-1] + lead_in + np.linspace(lead_out / k, lead_out, k))
+        parts_x.append(np.repeat(x[-1:], k, axis=0))
+    return Desired(np.concatenate(parts_t), np.concatenate(parts_x),
+                   (float(lead_in), float(lead_in + t[-1])))
+
+
+def _shape(kind: str, cfg: Mapping[str, Any], where: str) -> tuple[np.ndarray, np.ndarray]:
+    """(t, positions (K, 3)) of a built-in shape, starting at the origin at t = 0."""
+    if kind == "circle":
+        d = _pos(cfg.get("diameter", 0.2), f"{where}.diameter")
+        period = _pos(cfg.get("period", 6.0), f"{where}.period")
+        revs = _pos(cfg.get("revolutions", 1.0), f"{where}.revolutions")
+        direction = cfg.get("direction", "ccw")
+        if direction not in ("ccw", "cw"):
+            raise ConfigError(f"{where}.direction: expected 'ccw' or 'cw', got {direction!r}")
+        t = _grid(period * revs)
+        r, w = d / 2.0, 2.0 * np.pi / period
+        sign = 1.0 if direction == "ccw" else -1.0
+        # centre at (0, sign r): leaves the origin along +x, counter-clockwise for ccw
+        pos = np.stack([r * np.sin(w * t), sign * r * (1.0 - np.cos(w * t)), 0.0 * t], axis=1)
+    elif kind == "figure8":
+        a = _pos(cfg.get("size", 0.2), f"{where}.size")
+        period = _pos(cfg.get("period", 8.0), f"{where}.period")
+        t = _grid(period)
+        w = 2.0 * np.pi / period
+        pos = np.stack([0.5 * a * np.sin(w * t), 0.25 * a * np.sin(2 * w * t), 0.0 * t], axis=1)
+    elif kind == "pulse":
+        amp = _num(cfg.get("amplitude", 0.1), f"{where}.amplitude")
+        dur = _pos(cfg.get("duration", 2.0), f"{where}.duration")
+        axis = cfg.get("axis", "x")
+        if axis not in ("x", "y", "z"):
+            raise ConfigError(f"{where}.axis: expected 'x', 'y' or 'z', got {axis!r}")
+        t = _grid(dur)
+        pos = np.zeros((t.size, 3))
+        pos[:, "xyz".index(axis)] = 0.5 * amp * (1.0 - np.cos(2.0 * np.pi * t / dur))
+    else:  # step
+        hold = _pos(cfg.get("hold", 2.0), f"{where}.hold")
+        step = np.array([_num(cfg.get(k, 0.0), f"{where}.{k}") for k in ("dx", "dy", "dz")])
+        t = _grid(hold)
+        pos = np.repeat(step[None, :], t.size, axis=0)
+        pos[0] = 0.0  # at the origin at t = 0, at the new position one DT_FINE later
+    return t, pos
+
+
+def load_samples(path: Path, state_names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Read time-stamped samples of any subset of the states.
+
+    CSV: a header row with ``t`` and state names (any subset, any order);
+    HDF5: datasets ``t`` (K,) and either ``x`` (K, n) with NaN for unspecified
+    states, or one (K,) dataset per named state. Times must be strictly
+    increasing, finite, with at least 2 samples; specified values finite.
+    """
+    if not path.is_file():
+        raise ConfigError(f"{path}: trajectory file not found")
+    names = list(state_names)
+    if path.suffix.lower() in (".h5", ".hdf5"):
+        import h5py
+
+        try:
+            with h5py.File(path, "r") as f:
+                if "t" not in f:
+                    raise ConfigError(f"{path}: no dataset 't'")
+                t = np.asarray(f["t"][()], dtype=float)
+                if "x" in f:
+                    x = np.asarray(f["x"][()], dtype=float)
+                    if x.shape != (t.size, len(names)):
+                        raise ConfigError(f"{path}: expected x of shape ({t.size}, {len(names)}), got {x.shape}")
+                else:
+                    x = np.full((t.size, len(names)), np.nan)
+                    found = [k for k in f if k in names]
+                    if not found:
+                        raise ConfigError(f"{path}: no dataset named after a state ({', '.join(names)})")
+                    for k in found:
+                        x[:, names.index(k)] = np.asarray(f[k][()], dtype=float)
+        except OSError as exc:
+            raise ConfigError(f"{path}: not a readable HDF5 file ({exc})") from None
+    else:
+        try:
+            with open(path, newline="") as fh:
+                header = fh.readline().strip()
+                cols = [c.strip() for c in header.split(",")]
+                data = np.loadtxt(fh, delimiter=",", ndmin=2)
+        except (OSError, ValueError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path}: malformed CSV ({str(exc).splitlines()[0]})") from None
+        if "t" not in cols:
+            raise ConfigError(f"{path}: header has no column 't'")
+        if data.shape[1] != len(cols):
+            raise ConfigError(f"{path}: header has {len(cols)} columns, rows have {data.shape[1]}")
+        unknown = [c for c in cols if c != "t" and c not in names]
+        if unknown:
+            raise ConfigError(f"{path}: column {unknown[0]!r} is not a state of the model")
+        t = data[:, cols.index("t")]
+        x = np.full((t.size, len(names)), np.nan)
+        for c_i, c in enumerate(cols):
+            if c != "t":
+                x[:, names.index(c)] = data[:, c_i]
+    if t.ndim != 1 or t.size < 2:
+        raise ConfigError(f"{path}: needs at least 2 samples, got {t.size}")
+    if not np.all(np.isfinite(t)):
+        raise ConfigError(f"{path}: times contain NaN or infinity")
+    if np.any(np.diff(t) <= 0):
+        k = int(np.flatnonzero(np.diff(t) <= 0)[0])
+        what = "duplicate" if t[k + 1] == t[k] else "unsorted"
+        raise ConfigError(f"{path}: {what} times at rows {k + 1} and {k + 2} (t = {t[k]:g}, {t[k + 1]:g})")
+    given = [i for i in range(len(names)) if np.any(np.isfinite(x[:, i]))]
+    if not given:
+        raise ConfigError(f"{path}: no state is specified")
+    for i in given:
+        if not np.all(np.isfinite(x[:, i])):
+            raise ConfigError(f"{path}: state {names[i]!r} has NaN or infinite samples")
+    return t, x
+
+
+def _grid(duration: float) -> np.ndarray:
+    k = max(int(round(duration / DT_FINE)), 2)
+    return np.linspace(0.0, duration, k + 1)
+
+
+def _num(value: Any, where: str) -> float:
+    if isinstance(value, bool):
+        raise ConfigError(f"{where}: expected a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: expected a number, got {value!r}") from None
+    if not np.isfinite(v):
+        raise ConfigError(f"{where}: must be finite, got {value!r}")
+    return v
+
+
+def _pos(value: Any, where: str) -> float:
+    v = _num(value, where)
+    if v <= 0:
+        raise ConfigError(f"{where}: must be positive, got {value!r}")
+    return v
+
+
+def _nonneg(value: Any, where: str) -> float:
+    v = _num(value, where)
+    if v < 0:
+        raise ConfigError(f"{where}: must be >= 0, got {value!r}")
+    return v
