@@ -32,4 +32,13 @@ learning:
   R_KF: 1.0e-5        # Section VI-C: 1e-5 I
   T_v: 1.0            # s, Table I
   r: 0.1              # Table I
+simulation:
+  # Repeatable disturbances of the simulated vehicle (plants/sim.py; defaults in
+  # lmpc_cli/plants/sim.py): a centre-of-mass offset (10, -8, 0) mm, fan thrust gain
+  # errors (+2, -1.5, -0.5) % and flap biases of 0.25-0.5 deg, all multiplied by
+  # disturbance_scale. 1.5 (CoM offset 19 mm, the battery ~9 cm off centre) makes the
+  # first trial miss the circle by about 9 mm RMS, as the deviations in the paper's
+  # Fig. 4 suggest; 1.0 gives about 4 mm, 2.0 saturates the flaps. Noise (motion
+  # capture 0.3 mm / 1 mrad, velocity 5 mm/s, gyro 5 mrad/s) is seeded per trial.
+  disturbance_scale: 1.5
 seed: 0

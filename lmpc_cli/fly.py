@@ -68,18 +68,41 @@ def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
     raise ConfigError(f"--plant: expected 'sim' or 'linear', got {opts.plant!r}")
 
 
+CONTROLLERS = ("pmpc", "dmpc", "lqr")
+
+
+def make_controller(name: str, plan: Plan, cfg: ExperimentConfig, solver: str | None = None):
+    """The per-step controller named ``name`` for a plan.
+
+    ``pmpc`` is the parametrized MPC of Section IV (:class:`lmpc_cli.track.Tracker`);
+    ``dmpc`` and ``lqr`` are the baselines of :mod:`lmpc_cli.baselines`. Every
+    controller offers ``step(k, x0)`` returning an object with ``u0``,
+    ``iterations`` and ``converged``, and the plan's ``x_ref``, ``u_ref``.
+    """
+    ctrl = cfg.controller
+    if name == "pmpc":
+        return Tracker(plan, ctrl.Q, ctrl.R, solver=solver or ctrl.solver, tol=ctrl.tol,
+                       max_iter=ctrl.max_iter)
+    if name in ("dmpc", "lqr"):
+        from . import baselines
+
+        return baselines.make_baseline(name, plan, cfg)
+    raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+
+
 def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
-        progress: Callable[[int, int], None] | None = None, plant=None) -> Flight:
+        progress: Callable[[int, int], None] | None = None, plant=None, controller=None) -> Flight:
     """Fly ``plan`` in closed loop and return the flight log.
 
-    The returned log's status is ``completed`` or ``aborted`` (with the
-    reason); an abort is not an exception, so the log is always written.
+    ``controller`` overrides the one named by ``opts.controller`` (see
+    :func:`make_controller`). The returned log's status is ``completed`` or
+    ``aborted`` (with the reason); an abort is not an exception, so the log is
+    always written.
     """
+    solver = opts.solver or cfg.controller.solver
+    tracker = controller if controller is not None else make_controller(opts.controller, plan, cfg, solver)
     if opts.controller != "pmpc":
-        raise ConfigError(f"--controller: expected 'pmpc', got {opts.controller!r}")
-    ctrl = cfg.controller
-    solver = opts.solver or ctrl.solver
-    tracker = Tracker(plan, ctrl.Q, ctrl.R, solver=solver, tol=ctrl.tol, max_iter=ctrl.max_iter)
+        solver = getattr(tracker, "solver_name", opts.controller)
     plant = plant if plant is not None else make_plant(cfg, plan, opts)
     K, n, m, Ts = plan.t.size, plan.model.n, plan.model.m, plan.Ts
     X = np.full((K, n), np.nan)

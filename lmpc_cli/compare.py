@@ -1,0 +1,594 @@
+r"""Controller comparison: the parametrized MPC against conventional baselines.
+
+:func:`run_compare` flies one configuration's task with each controller
+(:mod:`lmpc_cli.baselines`: ``pmpc``, ``dmpc``, ``dmpc-osqp``, ``lqr``) through
+the trial loop of :mod:`lmpc_cli.stages`, generate -> fly -> learn -> generate
+with the learned disturbance -> ..., with the same seeds for every controller
+(``seed = cfg.seed * 1000 + trial``, as ``lmpc fly``). The learned disturbance
+enters every controller's plan (40); pmpc also uses it in its online
+constraint (41), dmpc in its prediction (``G_d v``), and LQR only through the
+replanned feedforward ``u_ref``. Each controller learns from its own flights.
+
+Outputs in ``out_dir``: ``<controller>/trial_<K>/{plan,flight,learned}.h5``,
+``compare.json``, ``compare.md`` and ``compare_xy.png``
+(:func:`lmpc_cli.plots.plot_compare`).
+
+Box violations reported (inputs are deviations from hover, box
+``[u_min, u_max]`` of the model):
+
+- applied: of the inputs sent to the plant (every controller clips, so this
+  is 0 up to rounding);
+- commanded: of the controller's own first input before clipping (the LQR
+  law, the dmpc solution's u_0, and pmpc's ``u(0) = (I kron tau(0))^T eta_u``,
+  which the sampled constraint (8) does not bound: the first Gauss-Laguerre
+  instant is t_1 = 0.026 s);
+- pmpc between the instants: the largest violation of the predicted input
+  ``u(t) = (I kron tau(t))^T eta_u`` over a grid of [0, 2.5] s, every step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import yaml
+
+from . import artifacts as art
+from . import basis
+from .baselines import CONTROLLERS, decision_variables, make_controller
+from .config import ExperimentConfig, load_config
+from .errors import ConfigError, LmpcError, RunTimeFailure
+
+Progress = Callable[[int, int], None] | None
+
+#: grid for the predicted pmpc input between the constraint instants, s
+T_CHECK = np.linspace(0.0, 2.5, 1001)
+
+
+# ----------------------------------------------------------------------------- the recording wrapper
+
+
+class Recorded:
+    """A controller with the Tracker interface that records what fly.py does not log.
+
+    Per step: the first input before clipping (``u0_raw``), the solver's own
+    time (``solver_time``, NaN if none), the status, and for pmpc the input
+    coefficients ``eta_u`` (to check the box between the instants afterwards,
+    outside the timed step). ``inner`` is the wrapped controller.
+    """
+
+    def __init__(self, inner: Any, name: str):
+        self.inner = inner
+        self.name = name
+        self.solver_name = getattr(inner, "solver_name", None) or name
+        self.x_ref = inner.x_ref
+        self.u_ref = inner.u_ref
+        self.u0_raw: list[np.ndarray] = []
+        self.solver_time: list[float] = []
+        self.status: list[str] = []
+        self.eta_u: list[np.ndarray] = []
+
+    def step(self, k: int, x0: np.ndarray):
+        res = self.inner.step(k, x0)
+        raw = getattr(res, "u0_raw", None)
+        if raw is None:  # the pmpc SolveResult: u(0) from the coefficients, unclipped
+            eta_u = res.eta_u
+            self.eta_u.append(eta_u)
+            raw = self.inner.qp.U0 @ eta_u
+        self.u0_raw.append(raw)
+        self.solver_time.append(getattr(res, "solver_time", float("nan")))
+        self.status.append(res.status)
+        return res
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.u0_raw.clear()
+        self.solver_time.clear()
+        self.status.clear()
+        self.eta_u.clear()
+
+
+# ----------------------------------------------------------------------------- flying a controller
+
+
+def fly_controller(plan: art.Plan, plan_sha256: str, cfg: ExperimentConfig, opts, controller: Any,
+                   progress: Progress = None, plant: Any = None) -> art.Flight:
+    """Fly ``plan`` with ``controller`` (Tracker interface) and return the flight log.
+
+    Uses ``lmpc_cli.fly.fly(..., controller=...)`` when fly.py accepts a
+    controller object; until then, :func:`_fly_loop`, a copy of its loop.
+    """
+    from . import fly as fly_mod
+
+    if "controller" in inspect.signature(fly_mod.fly).parameters:
+        return fly_mod.fly(plan, plan_sha256, cfg, opts, progress=progress, plant=plant, controller=controller)
+    return _fly_loop(plan, plan_sha256, cfg, opts, controller, progress=progress, plant=plant)
+
+
+def _fly_loop(plan: art.Plan, plan_sha256: str, cfg: ExperimentConfig, opts, tracker: Any,
+              progress: Progress = None, plant: Any = None) -> art.Flight:
+    """The closed loop of :func:`lmpc_cli.fly.fly` with a given controller object.
+
+    A copy of fly.fly's loop (same records, same abort rules) that takes the
+    controller instead of building the Tracker; to be removed once fly.fly
+    accepts ``controller=``.
+    """
+    from .fly import make_plant
+
+    tracker.reset()
+    plant = plant if plant is not None else make_plant(cfg, plan, opts)
+    name = getattr(tracker, "name", opts.controller)
+    solver = getattr(tracker, "solver_name", None) or opts.solver or cfg.controller.solver
+    K, n, m, Ts = plan.t.size, plan.model.n, plan.model.m, plan.Ts
+    X = np.full((K, n), np.nan)
+    Xt = np.full((K, n), np.nan)
+    U = np.full((K, m), np.nan)
+    solve_s = np.zeros(K)
+    step_s = np.zeros(K)
+    iters = np.zeros(K, dtype=np.int64)
+    conv = np.zeros(K, dtype=bool)
+    status, reason = "completed", ""
+    safety = cfg.safety
+    names = plan.model.state_names
+    pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
+    tilt = [names.index(c) for c in ("roll", "pitch")] if {"roll", "pitch"} <= set(names) else []
+    plant.reset(plan.x[0])
+    wall0 = time.perf_counter()
+    consecutive = 0
+    k_done = 0
+    perf = time.perf_counter
+    try:
+        for k in range(K):
+            t0 = perf()
+            x0 = plant.measure()
+            if not np.all(np.isfinite(x0)):
+                status, reason = "aborted", f"non-finite state estimate at t = {k * Ts:.2f} s"
+                break
+            ts = perf()
+            res = tracker.step(k, x0)
+            solve_s[k] = perf() - ts
+            u = res.u0
+            step_s[k] = perf() - t0
+            X[k], U[k], iters[k], conv[k] = x0, u, res.iterations, res.converged
+            Xt[k] = plant.true_state
+            k_done = k + 1
+            consecutive = 0 if res.converged else consecutive + 1
+            if consecutive >= safety.max_nonconverged:
+                status, reason = "aborted", (f"solver did not converge for {consecutive} consecutive steps "
+                                             f"(t = {k * Ts:.2f} s)")
+                break
+            if pos and (np.any(x0[pos] < safety.box_min) or np.any(x0[pos] > safety.box_max)):
+                status, reason = "aborted", f"position left the safety box at t = {k * Ts:.2f} s"
+                break
+            if tilt and np.any(np.abs(x0[tilt]) > safety.max_tilt):
+                status, reason = "aborted", f"tilt exceeded {safety.max_tilt:g} rad at t = {k * Ts:.2f} s"
+                break
+            try:
+                plant.step(u, Ts)
+            except RunTimeFailure as exc:
+                status, reason = "aborted", f"plant failure at t = {k * Ts:.2f} s: {exc}"
+                break
+            if progress is not None:
+                progress(k + 1, K)
+    except KeyboardInterrupt:
+        status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
+    wall = time.perf_counter() - wall0
+    sl = slice(0, k_done)
+    is_sim = not str(getattr(plant, "name", "sim")).startswith("udp")
+    return art.Flight(
+        plan_sha256=plan_sha256, plant=getattr(plant, "name", opts.plant), controller=name,
+        solver=solver, seed=opts.seed, trial=opts.trial, status=status, status_reason=reason,
+        t=plan.t[sl].copy(), x=X[sl], u=U[sl], x_ref=np.asarray(tracker.x_ref)[sl].copy(),
+        u_ref=np.asarray(tracker.u_ref)[sl].copy(), x_true=Xt[sl] if is_sim else None, solve_s=solve_s[sl],
+        iterations=iters[sl], step_s=step_s[sl], deadline_miss=np.zeros(k_done, dtype=bool),
+        converged=conv[sl], config_yaml=cfg.to_yaml(), model=plan.model,
+        extra={"ideal": bool(opts.ideal), "wall_time_s": wall,
+               "realtime_factor": (k_done * Ts) / wall if wall > 0 else float("inf")})
+
+
+# ----------------------------------------------------------------------------- box checks
+
+
+def box_violation(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    r"""Largest violation of the box per row: ``max_j max(u_min,j - u_j, u_j - u_max,j, 0)``.
+
+    Parameters
+    ----------
+    u : (..., m) inputs, deviation from hover, input units
+    u_min, u_max : (m,) the box
+
+    Returns
+    -------
+    (...) array, input units, >= 0.
+    """
+    u = np.asarray(u, dtype=float)
+    return np.max(np.maximum(np.maximum(u_min - u, u - u_max), 0.0), axis=-1)
+
+
+def between_instants_violation(eta_u: np.ndarray, s: int, lam: float, u_min: np.ndarray,
+                               u_max: np.ndarray, t: np.ndarray = T_CHECK) -> np.ndarray:
+    r"""The pmpc predicted input's largest box violation over a time grid, per step.
+
+    .. math:: \max_{t \in grid}\ \mathrm{viol}\big((I_m\otimes\tau(t))^T\eta_u\big)
+
+    Parameters
+    ----------
+    eta_u : (K, m s) absolute input coefficients of each step's solution
+    t : (G,) grid, s
+
+    Returns
+    -------
+    (K,) violations, input units.
+    """
+    eta_u = np.atleast_2d(eta_u)
+    K = eta_u.shape[0]
+    m = eta_u.shape[1] // s
+    taus = basis.tau(t, s, lam)  # (G, s)
+    out = np.zeros(K)
+    for a in range(0, K, 100):
+        E = eta_u[a:a + 100].reshape(-1, m, s)
+        u = np.einsum("kms,gs->kgm", E, taus)  # (k, G, m)
+        out[a:a + 100] = np.max(box_violation(u, u_min, u_max), axis=1)
+    return out
+
+
+def flight_stats(fl: art.Flight, plan: art.Plan, rec: Recorded | None = None) -> dict:
+    """Errors, timing and box figures of one flight (units: mm, us, input units)."""
+    from .fly import tracking_errors
+
+    m = plan.model
+    out: dict[str, Any] = {"trial": int(fl.trial), "status": fl.status, "status_reason": fl.status_reason,
+                           "steps": int(fl.t.size), "nonconverged": fl.n_nonconverged}
+    if fl.t.size == 0:
+        return out
+    err = tracking_errors(fl, plan)
+    out["rms_des_mm"] = 1e3 * err.get("rms_des_m", np.nan)
+    out["max_des_mm"] = 1e3 * err.get("max_des_m", np.nan)
+    out["rms_ref_mm"] = 1e3 * err["rms_ref_m"]
+    out["solve_median_us"] = 1e6 * float(np.median(fl.solve_s))
+    out["solve_p99_us"] = 1e6 * float(np.percentile(fl.solve_s, 99))
+    out["iterations_median"] = float(np.median(fl.iterations))
+    out["iterations_max"] = int(np.max(fl.iterations))
+    rng = m.u_max - m.u_min
+    out["applied_violation"] = float(np.max(box_violation(fl.u, m.u_min, m.u_max)))
+    at_box = np.any((fl.u <= m.u_min + 1e-6 * rng) | (fl.u >= m.u_max - 1e-6 * rng), axis=1)
+    out["steps_at_box_pct"] = 100.0 * float(np.mean(at_box))
+    if rec is not None and rec.u0_raw:
+        raw = np.asarray(rec.u0_raw)[:fl.t.size]
+        v = box_violation(raw, m.u_min, m.u_max)
+        out["commanded_violation"] = float(np.max(v))
+        out["steps_clipped_pct"] = 100.0 * float(np.mean(v > 1e-9 * np.max(rng)))
+        st = np.asarray(rec.solver_time, dtype=float)[:fl.t.size]
+        if np.any(np.isfinite(st)):
+            out["solver_internal_median_us"] = 1e6 * float(np.nanmedian(st))
+            out["solver_internal_p99_us"] = 1e6 * float(np.nanpercentile(st, 99))
+        if rec.eta_u:
+            b = between_instants_violation(np.asarray(rec.eta_u)[:fl.t.size], plan.s, plan.lam,
+                                           m.u_min, m.u_max)
+            out["between_instants_violation"] = float(np.max(b))
+            out["steps_violating_between_pct"] = 100.0 * float(np.mean(b > 1e-6 * np.max(rng)))
+    return out
+
+
+# ----------------------------------------------------------------------------- configs
+
+
+def write_variant(base: str | Path, out: str | Path, **sections: Any) -> Path:
+    """A copy of config ``base`` with sections replaced, written to ``out``.
+
+    Relative paths of the base (the vehicle file, a trajectory file) are made
+    absolute so the copy works from any folder. A section given as a mapping
+    replaces the base's section wholesale (``trajectory={...}``) or, for
+    ``basis``/``controller``/``generation``/``learning``/``simulation``,
+    is merged into it.
+    """
+    base = Path(base)
+    cfg = yaml.safe_load(base.read_text())
+    model = cfg.get("model", {})
+    if isinstance(model, dict) and model.get("vehicle") and not Path(str(model["vehicle"])).is_absolute():
+        model["vehicle"] = str((base.parent / model["vehicle"]).resolve())
+    traj = cfg.get("trajectory", {}) or {}
+    if traj.get("kind") == "file" and not Path(str(traj["path"])).is_absolute():
+        traj["path"] = str((base.parent / traj["path"]).resolve())
+    for key, value in sections.items():
+        if key != "trajectory" and isinstance(value, dict) and isinstance(cfg.get(key), dict):
+            cfg[key] = {**cfg[key], **value}
+        else:
+            cfg[key] = value
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    load_config(out)  # validate now, with the file's name in any message
+    return out
+
+
+# ----------------------------------------------------------------------------- the comparison
+
+
+def _trial_loop(name: str, config_path: Path, cfg: ExperimentConfig, out: Path, trials: int, plant: str,
+                ctrl_opts: dict, log: Callable[[str], None], plan1: Path) -> dict:
+    from .fly import FlyOptions
+    from .stages import run_generate, run_learn
+
+    rows: list[dict] = []
+    flights: dict[int, Path] = {}
+    sizes: dict | None = None
+    prior: Path | None = None
+    solve_all: list[np.ndarray] = []
+    internal_all: list[np.ndarray] = []
+    for k in range(1, trials + 1):
+        d = out / name / f"trial_{k}"
+        d.mkdir(parents=True, exist_ok=True)
+        ppath = d / "plan.h5"
+        if k == 1:
+            shutil.copyfile(plan1, ppath)
+            plan = art.read_plan(ppath)
+        else:
+            plan = run_generate(config_path, ppath, disturbance=prior)
+        ctrl = Recorded(make_controller(name, plan, cfg, **ctrl_opts), name)
+        sizes = decision_variables(ctrl)
+        opts = FlyOptions(plant=plant, controller=name, seed=cfg.seed * 1000 + k, trial=k)
+        t0 = time.perf_counter()
+        fl = fly_controller(plan, art.sha256(ppath), cfg, opts, ctrl)
+        fpath = d / "flight.h5"
+        art.write_flight(fpath, fl, plan.model)
+        flights[k] = fpath
+        st = flight_stats(fl, plan, ctrl)
+        st["wall_s"] = time.perf_counter() - t0
+        rows.append(st)
+        solve_all.append(fl.solve_s)
+        internal_all.append(np.asarray(ctrl.solver_time, dtype=float))
+        log(f"{name} trial {k}: {fl.status}, RMS {st.get('rms_des_mm', np.nan):.2f} mm, "
+            f"solve median {st.get('solve_median_us', np.nan):.0f} us ({st['wall_s']:.1f} s)")
+        if fl.status != "completed":
+            break
+        if k < trials:
+            lpath = d / "learned.h5"
+            run_learn(fpath, lpath, prior=prior)
+            prior = lpath
+    solve = np.concatenate(solve_all) if solve_all else np.zeros(0)
+    internal = np.concatenate(internal_all) if internal_all else np.zeros(0)
+    summary: dict[str, Any] = {"controller": name, "sizes": sizes, "trials": rows,
+                               "solver": getattr(ctrl, "solver_name", name)}
+    if solve.size:
+        summary["solve_median_us"] = 1e6 * float(np.median(solve))
+        summary["solve_p99_us"] = 1e6 * float(np.percentile(solve, 99))
+        summary["solve_max_us"] = 1e6 * float(np.max(solve))
+    if internal.size and np.any(np.isfinite(internal)):
+        summary["solver_internal_median_us"] = 1e6 * float(np.nanmedian(internal))
+        summary["solver_internal_p99_us"] = 1e6 * float(np.nanpercentile(internal, 99))
+    for key in ("applied_violation", "commanded_violation", "between_instants_violation"):
+        vals = [r[key] for r in rows if key in r]
+        if vals:
+            summary[key] = float(np.max(vals))
+    for key in ("steps_at_box_pct", "steps_clipped_pct", "steps_violating_between_pct"):
+        vals = [r[key] for r in rows if key in r]
+        if vals:
+            summary[key] = float(np.mean(vals))
+    summary["flights"] = {f"trial_{k}": str(p) for k, p in flights.items()}
+    return summary
+
+
+def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
+                controllers: Sequence[str] = ("pmpc", "dmpc", "lqr"), progress: Progress = None,
+                plant: str = "sim", controller_options: dict | None = None,
+                log: Callable[[str], None] | None = None, plot: bool = True) -> dict:
+    """Fly a config's task with each controller, without and with learning; tabulate.
+
+    Parameters
+    ----------
+    config_path : experiment config (e.g. ``configs/circle.yaml``)
+    out_dir : output folder (created)
+    trials : trials per controller (>= 1); trial 1 has no learned disturbance
+    controllers : names from :data:`lmpc_cli.baselines.CONTROLLERS`
+    progress : optional callable(done, total), called after each flight
+    plant : ``sim`` or ``linear`` (as ``lmpc fly --plant``)
+    controller_options : optional {name: kwargs} for :func:`lmpc_cli.baselines.make_controller`
+    log : optional callable(str) for one line per flight
+    plot : write ``compare_xy.png`` with :func:`lmpc_cli.plots.plot_compare`
+
+    Returns
+    -------
+    dict, as written to ``compare.json``: per controller its QP size, timing,
+    per-trial errors and box figures, and the pmpc-to-dmpc ratios when both ran.
+    """
+    from .stages import run_generate
+
+    config_path = Path(config_path)
+    out = Path(out_dir)
+    if isinstance(trials, bool) or int(trials) != trials or int(trials) < 1:
+        raise ConfigError(f"trials: expected a positive integer, got {trials!r}")
+    trials = int(trials)
+    controllers = list(controllers)
+    if not controllers:
+        raise ConfigError("controllers: give at least one")
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ConfigError(f"controllers: {c!r} is not one of {', '.join(CONTROLLERS)}")
+    if len(set(controllers)) != len(controllers):
+        raise ConfigError("controllers: each controller at most once")
+    cfg = load_config(config_path)
+    out.mkdir(parents=True, exist_ok=True)
+    log = log or (lambda msg: None)
+    opts = controller_options or {}
+    plan1 = out / "plan_trial_1.h5"
+    run_generate(config_path, plan1)
+    total, done = len(controllers), 0
+    results: dict[str, dict] = {}
+    for name in controllers:
+        results[name] = _trial_loop(name, config_path, cfg, out, trials, plant, dict(opts.get(name, {})),
+                                    log, plan1)
+        done += 1
+        if progress is not None:
+            progress(done, total)
+    summary: dict[str, Any] = {"config": str(config_path), "trials": trials, "plant": plant,
+                               "trajectory": cfg.resolved["trajectory"], "seed": cfg.seed,
+                               "Ts": cfg.controller.Ts, "controllers": results}
+    summary["ratios"] = _ratios(results, trials)
+    figs: list[str] = []
+    if plot:
+        from .plots import plot_compare
+
+        entries = {}
+        for name, r in results.items():
+            e = {"plan": str(plan1), "trial_1": r["flights"].get("trial_1")}
+            if trials > 1:
+                e[f"trial_{trials}"] = r["flights"].get(f"trial_{trials}")
+            entries[name] = e
+        figs = [str(p) for p in plot_compare(entries, out)]
+    summary["figures"] = figs
+    _atomic_text(out / "compare.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    _atomic_text(out / "compare.md", compare_markdown(summary))
+    return summary
+
+
+def _ratios(results: dict, trials: int) -> dict:
+    out: dict[str, float] = {}
+    base = results.get("pmpc")
+    if base is None:
+        return out
+    for other in ("dmpc", "dmpc-osqp", "lqr"):
+        r = results.get(other)
+        if r is None:
+            continue
+        if other != "lqr" and "solve_median_us" in r and base.get("solve_median_us"):
+            out[f"{other}_over_pmpc_solve_median"] = r["solve_median_us"] / base["solve_median_us"]
+            out[f"{other}_over_pmpc_solve_p99"] = r["solve_p99_us"] / base["solve_p99_us"]
+        for k in sorted({1, trials}):
+            a = _trial_row(base, k)
+            b = _trial_row(r, k)
+            if a and b and "rms_des_mm" in a and "rms_des_mm" in b:
+                out[f"pmpc_over_{other}_rms_trial_{k}"] = a["rms_des_mm"] / b["rms_des_mm"]
+                out[f"pmpc_over_{other}_max_trial_{k}"] = a["max_des_mm"] / b["max_des_mm"]
+    return out
+
+
+def _trial_row(r: dict, k: int) -> dict | None:
+    for row in r["trials"]:
+        if row["trial"] == k:
+            return row
+    return None
+
+
+def _fmt(v: Any, spec: str = ".2f") -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    return format(v, spec)
+
+
+def compare_markdown(summary: dict) -> str:
+    """The comparison table of :func:`run_compare` as markdown."""
+    K = summary["trials"]
+    traj = summary.get("trajectory", {})
+    desc = ", ".join(f"{k}={v}" for k, v in traj.items())
+    lines = [f"# Controller comparison: {summary['config']}", "",
+             f"Trajectory: {desc}. Plant: {summary['plant']}. Trials: {K} (trial 1 without learning). "
+             f"Seeds: config seed {summary['seed']} x 1000 + trial, the same for every controller.", "",
+             f"| controller | solver | variables | equalities | bounds | solve median (us) | solve p99 (us) "
+             f"| RMS trial 1 (mm) | max trial 1 (mm) | RMS trial {K} (mm) | max trial {K} (mm) "
+             f"| applied viol. | commanded viol. | between instants viol. | steps at box (%) | non-conv. |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in summary["controllers"].items():
+        sz = r.get("sizes") or {}
+        a = _trial_row(r, 1) or {}
+        b = _trial_row(r, K) or {}
+        nc = sum(row.get("nonconverged", 0) for row in r["trials"])
+        status = "" if all(row["status"] == "completed" for row in r["trials"]) and len(r["trials"]) == K \
+            else " (aborted)"
+        lines.append(
+            f"| {name}{status} | {r.get('solver', '')} | {sz.get('variables', '-')} | {sz.get('equalities', '-')} "
+            f"| {sz.get('inequalities', '-')} | {_fmt(r.get('solve_median_us'), '.1f')} "
+            f"| {_fmt(r.get('solve_p99_us'), '.1f')} | {_fmt(a.get('rms_des_mm'))} | {_fmt(a.get('max_des_mm'))} "
+            f"| {_fmt(b.get('rms_des_mm'))} | {_fmt(b.get('max_des_mm'))} "
+            f"| {_fmt(r.get('applied_violation'), '.2g')} | {_fmt(r.get('commanded_violation'), '.3g')} "
+            f"| {_fmt(r.get('between_instants_violation'), '.3g')} | {_fmt(r.get('steps_at_box_pct'), '.1f')} "
+            f"| {nc} |")
+    lines += ["", "Solve times: wall time of one controller step in the flight loop, pooled over all trials "
+              "(for lqr: the clipped law). Violations in input units (N), over all trials: applied = inputs "
+              "sent to the plant; commanded = the controller's first input before clipping; between instants "
+              "= pmpc's predicted input u(t) on a 2.5 ms grid over [0, 2.5] s. Steps at box: mean share of "
+              "steps with an applied input on a bound."]
+    internal = [(n, r) for n, r in summary["controllers"].items() if "solver_internal_median_us" in r]
+    if internal:
+        lines += ["", "QP solver's own time (OSQP `solve_time`): " + "; ".join(
+            f"{n}: median {r['solver_internal_median_us']:.0f} us, p99 {r['solver_internal_p99_us']:.0f} us"
+            for n, r in internal) + "."]
+    if summary.get("ratios"):
+        lines += ["", "Ratios: " + ", ".join(f"{k} = {v:.3g}" for k, v in summary["ratios"].items()) + "."]
+    lines += ["", "## Per trial", "", "| controller | trial | status | RMS (mm) | max (mm) | RMS vs plan (mm) "
+              "| solve median (us) | solve p99 (us) | iterations max | commanded viol. | steps clipped (%) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in summary["controllers"].items():
+        for row in r["trials"]:
+            lines.append(f"| {name} | {row['trial']} | {row['status']} | {_fmt(row.get('rms_des_mm'))} "
+                         f"| {_fmt(row.get('max_des_mm'))} | {_fmt(row.get('rms_ref_mm'))} "
+                         f"| {_fmt(row.get('solve_median_us'), '.1f')} | {_fmt(row.get('solve_p99_us'), '.1f')} "
+                         f"| {row.get('iterations_max', '-')} | {_fmt(row.get('commanded_violation'), '.3g')} "
+                         f"| {_fmt(row.get('steps_clipped_pct'), '.1f')} |")
+    return "\n".join(lines) + "\n"
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m lmpc_cli.compare CONFIG OUT [--trials 6] [--controllers pmpc,dmpc,lqr]``."""
+    p = argparse.ArgumentParser(prog="python -m lmpc_cli.compare", description=__doc__.split("\n")[0])
+    p.add_argument("config", type=Path)
+    p.add_argument("out", type=Path)
+    p.add_argument("--trials", type=int, default=6)
+    p.add_argument("--controllers", default="pmpc,dmpc,lqr")
+    p.add_argument("--plant", default="sim", choices=("sim", "linear"))
+    p.add_argument("--trajectory", default=None,
+                   help="JSON mapping replacing the config's trajectory section (a variant config is "
+                        "written to OUT/config.yaml)")
+    p.add_argument("--no-plot", action="store_true")
+    a = p.parse_args(argv)
+    try:
+        config = a.config
+        if a.trajectory is not None:
+            config = write_variant(a.config, a.out / "config.yaml", trajectory=json.loads(a.trajectory))
+        summary = run_compare(config, a.out, trials=a.trials, controllers=a.controllers.split(","),
+                              plant=a.plant, log=lambda s: print(s, flush=True), plot=not a.no_plot)
+    except (LmpcError, json.JSONDecodeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print((a.out / "compare.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
