@@ -4,6 +4,14 @@ name: circle
 model:
   kind: flying_platform
   vehicle: flying_platform.yaml      # physical parameters, relative to this file
+  # G of eq. (29): how the learned disturbance enters. 'actuated' = the velocity and
+  # body-rate rows (forces and torques of a rigid body, nv = 6). The paper's choice,
+  # G = I_12 (Section VI-C), is 'identity': it also learns "disturbances" on the
+  # position and attitude rows, where only differentiated measurement noise lives.
+  # Measured on this simulator (six trials, same seeds, learned vs not learned):
+  # with the default disturbance both reduce the RMS error 13-15x; with noise only,
+  # 'identity' made tracking up to 18% worse (trial 2), 'actuated' at most 5%.
+  G: actuated
 basis:
   s: 5                # Section VI-C
   lambda: 5.0         # 1/s, Section VI-C

@@ -216,7 +216,9 @@ class DMPC:
         (OSQP directly on the same sparse QP; vectors updated, shifted warm start)
     use_disturbance : predict with ``G_d v`` from the plan's eta_v (default True)
     eps_abs, eps_rel, max_iter : OSQP tolerances (cvxpy's OSQP defaults: 1e-5, 1e-5, 10000)
-    polishing : OSQP's solution polishing (default False; the tests use it for 1e-9 accuracy)
+    polishing : OSQP's solution polishing (default True: without it, u_0 at eps 1e-5 was off by up
+        to 1.7 % of the input range against a tight interior-point solution on the circle)
+    osqp_settings : further OSQP settings (e.g. ``rho``, ``check_termination``), both backends
 
     Attributes
     ----------
@@ -228,7 +230,7 @@ class DMPC:
 
     def __init__(self, plan: Plan, Q: Any, R: Any, horizon: int | None = None, backend: str = "cvxpy",
                  use_disturbance: bool = True, eps_abs: float = 1e-5, eps_rel: float = 1e-5,
-                 max_iter: int = 10000, polishing: bool = False):
+                 max_iter: int = 10000, polishing: bool = True, osqp_settings: dict | None = None):
         if backend not in ("cvxpy", "osqp"):
             raise ConfigError(f"dmpc: backend must be 'cvxpy' or 'osqp', got {backend!r}")
         N = horizon_steps(plan) if horizon is None else horizon
@@ -244,7 +246,7 @@ class DMPC:
         self.P, self.K_lqr = dare_terminal(self.Ad, self.Bd, self.Q, self.R, plan.Ts)
         self.u_min, self.u_max = model.u_min.astype(float), model.u_max.astype(float)
         self.opts = {"eps_abs": float(eps_abs), "eps_rel": float(eps_rel), "max_iter": int(max_iter),
-                     "polishing": bool(polishing)}
+                     "polishing": bool(polishing), **(osqp_settings or {})}
         self.x_ref, self.u_ref = plan.x, plan.u
         self.use_disturbance = bool(use_disturbance)
         v = plan_disturbance(plan) if use_disturbance else np.zeros((plan.t.size, model.nv))
@@ -324,8 +326,7 @@ class DMPC:
         self._cx0.value, self._cXr.value, self._cUr.value, self._cW.value = x0, Xr, Ur, W
         o = self.opts
         try:
-            self._cprob.solve(solver=cp.OSQP, warm_start=True, eps_abs=o["eps_abs"], eps_rel=o["eps_rel"],
-                              max_iter=o["max_iter"], polishing=o["polishing"], verbose=False)
+            self._cprob.solve(solver=cp.OSQP, warm_start=True, verbose=False, **o)
         except cp.error.SolverError:
             return self._fallback(Ur, "failed", 0, float("nan"))
         st = self._cprob.solver_stats
@@ -364,8 +365,7 @@ class DMPC:
         o = self.opts
         self._solver = osqp.OSQP()
         self._solver.setup(P=sp.triu(H, format="csc"), q=np.zeros(self._nz), A=A, l=l, u=u, verbose=False,
-                           warm_starting=True, polishing=o["polishing"], eps_abs=o["eps_abs"],
-                           eps_rel=o["eps_rel"], max_iter=o["max_iter"])
+                           warm_starting=True, **o)
         self._l, self._u = l, u
         self._z = None
         self._y = None

@@ -6,11 +6,14 @@ Platform's hover model and the tuning of Section VI-C):
 * ``closed_loop``: regulation of the linear model (29), discretized exactly
   with a zero-order hold at 100 Hz (``expm`` of the augmented matrix), from
   ``n_closed`` random initial offsets of mixed size (about half of them
-  saturate the inputs at first), for ``duration`` s each. The loop is driven
-  by GFDG's input; at every step each solver solves the same stage data,
-  warm-started its own way (GFDG: the shifted dual of :meth:`shift_warm`;
-  DAQP: its own working set; cvxpy/Clarabel: none). cvxpy is timed on every
-  ``cvxpy_every``-th step only, as it is slow.
+  saturate the inputs at first), for ``duration`` s each. GFDG's input
+  drives the loop and its states are recorded; each other solver then
+  replays the same sequence of stage data in its own pass (no solver runs
+  in the caches of another), warm-started its own way (GFDG: the previous
+  dual through :meth:`shift_warm`, default ``keep``; DAQP: its own working
+  set; cvxpy/Clarabel: none). cvxpy is timed on every ``cvxpy_every``-th
+  step only, as it is slow. GFDG's three warm-start modes are compared on
+  the first ``warm_modes`` runs.
 * ``cold``: ``n_cold`` cold solves from random states, most of them
   saturating; cvxpy on the first ``cvxpy_cold`` only.
 

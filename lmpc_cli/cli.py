@@ -69,6 +69,12 @@ def _run(fn: Callable[[], object]) -> object:
             raise
         typer.echo(f"error: {exc.filename or ''}: {exc.strerror or exc}", err=True)
         raise typer.Exit(2)
+    except Exception as exc:  # a bug of ours: still one line, the traceback with --debug
+        if _state["debug"]:
+            raise
+        typer.echo(f"error: internal error ({type(exc).__name__}: {exc}); rerun with --debug and report it",
+                   err=True)
+        raise typer.Exit(1)
 
 
 class _Bar:

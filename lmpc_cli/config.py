@@ -256,6 +256,12 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     sim = raw.get("simulation", {}) or {}
     if not isinstance(sim, Mapping):
         raise ConfigError("simulation: expected a mapping")
+    if model.name == "flying_platform":
+        from .plants.sim import sim_config_from_mapping
+
+        _, sim = sim_config_from_mapping(sim)  # validated and resolved (all fields)
+    else:
+        sim = _linear_plant_section(sim, model)
 
     seed = raw.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -279,3 +285,25 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     }
     return ExperimentConfig(model, b, controller, generation, learning, safety, traj, dict(sim),
                             seed, resolved, source, base_dir)
+
+
+def _linear_plant_section(sim: Mapping, model: LinearModel) -> dict:
+    """Validate the ``simulation`` section used by the linear plant (plants/linear.py)."""
+    from .validate import as_array
+
+    unknown = set(sim) - {"noise_std", "disturbance"}
+    if unknown:
+        raise ConfigError(f"simulation: unknown key {sorted(unknown)[0]!r} for a linear model "
+                          "(expected noise_std, disturbance)")
+    out: dict = {}
+    noise = sim.get("noise_std", 0.0)
+    if isinstance(noise, (int, float)) and not isinstance(noise, bool):
+        out["noise_std"] = nonnegative(noise, "simulation.noise_std")
+    else:
+        arr = as_array(noise, "simulation.noise_std", (model.n,))
+        if np.any(arr < 0):
+            raise ConfigError("simulation.noise_std: must be >= 0")
+        out["noise_std"] = arr.tolist()
+    if sim.get("disturbance") is not None:
+        out["disturbance"] = as_array(sim["disturbance"], "simulation.disturbance", (model.nv,)).tolist()
+    return out

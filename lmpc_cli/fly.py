@@ -49,7 +49,8 @@ def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
         from . import vehicle
         from .plants import sim
 
-        params, _ = vehicle.params_from_mapping(cfg.resolved["model"], base_dir=cfg.base_dir)
+        section = {k: v for k, v in cfg.resolved["model"].items() if k != "G"}  # G is the model's, not the vehicle's
+        params, _ = vehicle.params_from_mapping(section, base_dir=cfg.base_dir)
         if opts.ideal:
             sim_cfg = sim.SimConfig.ideal()
         else:

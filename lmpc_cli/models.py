@@ -174,6 +174,30 @@ def model_from_mapping(cfg: Mapping[str, Any], base_dir: Path | None = None,
     if kind == "flying_platform":
         from . import vehicle
 
-        params, resolved = vehicle.params_from_mapping(cfg, base_dir=base_dir, where=where)
-        return vehicle.linearize(params), resolved
+        rest = {k: v for k, v in cfg.items() if k != "G"}
+        params, resolved = vehicle.params_from_mapping(rest, base_dir=base_dir, where=where)
+        model = vehicle.linearize(params)
+        if "G" in cfg:
+            G = disturbance_matrix(cfg["G"], model, f"{where}.G")
+            model = dataclasses.replace(model, G=G)
+            resolved = {**resolved, "G": G.tolist()}
+        return model, resolved
     raise ConfigError(f"{where}.kind: expected 'linear' or 'flying_platform', got {kind!r}")
+
+
+def disturbance_matrix(spec: Any, model: LinearModel, where: str) -> np.ndarray:
+    """G of eq. (29) from a config: a matrix (n, nv), ``identity`` (the paper's choice,
+    Section VI-C) or ``actuated`` (the rows that B reaches: disturbance forces and
+    torques enter the velocity and body-rate equations of a rigid body)."""
+    n = model.n
+    if isinstance(spec, str):
+        if spec == "identity":
+            return np.eye(n)
+        if spec == "actuated":
+            rows = np.flatnonzero(np.any(np.abs(model.B) > 0, axis=1))
+            return np.eye(n)[:, rows]
+        raise ConfigError(f"{where}: expected a matrix, 'identity' or 'actuated', got {spec!r}")
+    G = as_array(spec, where, (n, None))
+    if G.shape[1] < 1:
+        raise ConfigError(f"{where}: needs at least one column")
+    return G

@@ -78,9 +78,9 @@ def desired_from_mapping(cfg: Mapping[str, Any], state_names: tuple[str, ...],
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{where}: expected a mapping")
     kind = cfg.get("kind")
-    if kind not in _SHAPE_KEYS:
+    if not isinstance(kind, str) or kind not in _SHAPE_KEYS:
         raise ConfigError(f"{where}.kind: expected one of {sorted(_SHAPE_KEYS)}, got {kind!r}")
-    unknown = set(cfg) - _SHAPE_KEYS[kind] - _COMMON_KEYS
+    unknown = set(map(str, cfg)) - _SHAPE_KEYS[kind] - _COMMON_KEYS
     if unknown:
         raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r} for kind {kind!r}")
     lead_in = _nonneg(cfg.get("lead_in", 0.0), f"{where}.lead_in")

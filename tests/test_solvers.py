@@ -313,3 +313,70 @@ def test_registry(qp, monkeypatch):
     monkeypatch.setitem(sys.modules, "daqp", None)
     with pytest.raises(ConfigError, match="daqp package is not installed"):
         make_solver("daqp", qp)
+
+
+def test_stage_data_checks(qp, gfdg):
+    d = problem.stage_data(qp, 0.1 * np.ones(qp.n))
+    bad = problem.StageData(d.b_dyn, d.b_0[:-1], d.lb, d.ub, d.eta_x_ref, d.eta_u_ref)
+    for s in (gfdg, GFDGSolver(qp, backend="numpy")):
+        with pytest.raises(ConfigError, match="do not match this problem"):
+            s.solve(bad)
+        with pytest.raises(ConfigError, match="warm start of shape"):
+            s.solve(d, warm=np.zeros(3))
+    # other dtypes and layouts are converted, not compiled anew
+    r0 = gfdg.solve(d)
+    lb2 = np.repeat(d.lb, 2)[::2]
+    lb2.flags.writeable = False
+    odd = problem.StageData(d.b_dyn, np.asarray(d.b_0, dtype=np.float32), lb2, d.ub,
+                            d.eta_x_ref, d.eta_u_ref)
+    r1 = gfdg.solve(odd, warm=r0.dual)
+    assert r1.status == "optimal"
+    np.testing.assert_allclose(r1.u0, r0.u0, atol=1e-5)
+
+
+@pytest.mark.parametrize("backend", ["auto", "numpy"])
+def test_gfdg_phase_alone_converges(qp, states, backend):
+    """The fallback (plain GFDG with momentum and restart, no active-set finish) reaches the
+    tolerance too, only in hundreds of iterations instead of tens."""
+    s = GFDGSolver(qp, max_active_set=0, max_iter=50000, backend=backend)
+    for x0, r_ref in states[:100:25] + states[100::50]:
+        d = problem.stage_data(qp, x0)
+        r = s.solve(d)
+        assert r.status == "optimal"
+        _check_against(qp, r, r_ref, d)
+
+
+def test_random_small_systems_match_cvxpy():
+    """Random (A, B), boxes, weights, rules and references: GFDG agrees with cvxpy
+    wherever cvxpy reports optimal, and never leaves the box."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(15):
+        n, m, s = int(rng.integers(2, 6)), int(rng.integers(1, 4)), int(rng.integers(2, 6))
+        A = rng.standard_normal((n, n))
+        B = rng.standard_normal((n, m))
+        um = rng.uniform(0.2, 3.0, m)
+        model = make_model(A, B, -um * rng.uniform(0.3, 1.0, m), um)
+        Q, R = np.diag(10 ** rng.uniform(-1, 2, n)), np.diag(10 ** rng.uniform(-3, 0, m))
+        rule = ("gauss-laguerre", "gauss-radau")[int(rng.integers(2))]
+        try:
+            qp = problem.build(model, problem.make_basis(s, float(rng.uniform(1, 8)), rule), Q, R)
+            g = GFDGSolver(qp)
+        except ConfigError:
+            continue  # eigenvalue at -lambda, or m s < n
+        c = make_solver("cvxpy", qp)
+        warm = None
+        for _ in range(4):
+            eur = 0.3 * rng.standard_normal(m * s)
+            exr = -np.linalg.solve(qp.A_x, qp.B_u @ eur)
+            d = problem.stage_data(qp, 10 ** rng.uniform(-2, 0.5) * rng.standard_normal(n),
+                                   eta_x_ref=exr, eta_u_ref=eur)
+            r = g.solve(d, warm=warm)
+            warm = r.dual
+            assert problem.residuals(qp, r.eta_x, r.eta_u, d)["bounds"] <= 1e-9
+            r_ref = c.solve(d)
+            if r_ref.status == "optimal":
+                assert r.status == "optimal"
+                _check_against(qp, r, r_ref, d)
+                checked += 1
+    assert checked >= 20

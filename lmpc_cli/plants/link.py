@@ -36,9 +36,11 @@ import dataclasses
 import enum
 import ipaddress
 import math
+import os
 import select
 import socket
 import struct
+import sys
 import time
 import zlib
 from collections import Counter
@@ -52,7 +54,7 @@ __all__ = [
     "MAGIC", "VERSION", "MsgType", "FLAG_ARMED", "FLAG_FAILSAFE", "HEADER_SIZE", "CRC_SIZE",
     "MAX_DATAGRAM", "REJECT_REASONS", "FILTER_REASONS", "Message", "pack", "pack_state",
     "pack_command", "pack_heartbeat", "unpack", "check_dims", "SequenceFilter", "parse_url",
-    "UdpVehicle",
+    "UdpVehicle", "enable_rx_timestamps", "recv_datagram", "set_realtime_priority", "restore_priority",
 ]
 
 MAGIC = b"LMPC"
@@ -290,7 +292,8 @@ class SequenceFilter:
         """``""`` to accept the message, else the reason to drop it (:data:`FILTER_REASONS`).
 
         seq : the message's sequence number; stamp : its sender time, s;
-        recv_time : the receiver's monotonic clock when it was read, s.
+        recv_time : when it arrived, s, on one receiver clock for all of this
+            sender's messages (:func:`recv_datagram` gives CLOCK_REALTIME).
         """
         if seq == self.last_seq:
             return "duplicate"
@@ -305,6 +308,72 @@ class SequenceFilter:
         if delay - self._offset > self.max_age_s:
             return "stale"
         return ""
+
+
+# ----------------------------------------------------------------------------- sockets
+
+#: Linux SO_TIMESTAMPNS / SCM_TIMESTAMPNS (not exported by the socket module)
+_SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@ll")
+
+
+def enable_rx_timestamps(sock: socket.socket) -> bool:
+    """Ask the kernel to stamp every received datagram (Linux); False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
+def recv_datagram(sock: socket.socket) -> tuple[bytes, tuple, float]:
+    """Read one datagram without blocking: (data, sender address, arrival time).
+
+    The arrival time is the kernel's receive stamp (CLOCK_REALTIME, s) when
+    :func:`enable_rx_timestamps` is on, else ``time.time()`` at the read: the
+    same clock either way, so a reader that was descheduled does not mistake
+    datagrams waiting in its own buffer for datagrams the network delivered
+    late. Raises BlockingIOError when nothing is waiting.
+    """
+    data, anc, _, addr = sock.recvmsg(MAX_DATAGRAM, _ANC_SPACE)
+    for level, kind, payload in anc:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(payload)
+            return data, addr, sec + 1e-9 * nsec
+    return data, addr, time.time()
+
+
+_ANC_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def set_realtime_priority(priority: int | None) -> tuple[int, object] | None:
+    """Run the calling process under SCHED_FIFO at ``priority`` (1..99) if allowed.
+
+    Returns the previous (policy, param) to restore with
+    :func:`restore_priority`, or None when ``priority`` is None or the system
+    refuses (no privilege, not Linux): the caller then runs at normal priority.
+    The kernel's RT throttling (``sched_rt_runtime_us``) bounds what a
+    runaway real-time loop can take.
+    """
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        return None
+    try:
+        old = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, ValueError):
+        return None
+    return old
+
+
+def restore_priority(old: tuple[int, object] | None) -> None:
+    """Undo :func:`set_realtime_priority`."""
+    if old is not None:
+        try:
+            os.sched_setscheduler(0, old[0], old[1])
+        except OSError:  # pragma: no cover
+            pass
 
 
 # ----------------------------------------------------------------------------- the client
@@ -357,6 +426,7 @@ class UdpVehicle:
         try:
             self.sock.bind(("127.0.0.1" if loopback else "0.0.0.0", 0))
             self.sock.setblocking(False)
+            self.rx_timestamps = enable_rx_timestamps(self.sock)
         except OSError:
             self.sock.close()
             raise
@@ -402,8 +472,9 @@ class UdpVehicle:
         return seq
 
     # -- receiving -------------------------------------------------------------
-    def handle(self, data: bytes, addr, recv_time: float) -> Message | None:
-        """Validate one datagram; the accepted state, or None (then counted as dropped)."""
+    def handle(self, data: bytes, addr, arrival: float) -> Message | None:
+        """Validate one datagram that arrived at ``arrival`` (:func:`recv_datagram`'s clock, s);
+        the accepted state, or None (a rejection is counted by reason)."""
         msg, reason = unpack(data)
         if msg is not None:
             reason = check_dims(msg, self.n, self.m)
@@ -412,7 +483,7 @@ class UdpVehicle:
         if not reason and (addr[0], addr[1]) != self.address:
             reason = "foreign"
         if not reason:
-            reason = self.filter.check(msg.seq, msg.stamp, recv_time)
+            reason = self.filter.check(msg.seq, msg.stamp, arrival)
         if not reason and msg.type != MsgType.STATE:
             self.received[msg.type.name.lower()] += 1
             return None
@@ -427,14 +498,14 @@ class UdpVehicle:
         newest = None
         while True:
             try:
-                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+                data, addr, arrival = recv_datagram(self.sock)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # ECONNREFUSED: an ICMP error for an earlier send
                 self.dropped["refused"] += 1
                 continue
             now = time.perf_counter()
-            msg = self.handle(data, addr, now)
+            msg = self.handle(data, addr, arrival)
             if msg is not None:
                 if newest is not None:
                     self.superseded += 1

@@ -36,27 +36,34 @@ iteration instead of three products with (n s + n)-sized matrices.
 
 Algorithm of :meth:`GFDGSolver.solve`:
 
-1. Active-set phase (exact finish). The working set W (bounds held active,
-   with their sides) starts from the bounds that the warm-start dual y_0
-   clips (empty when cold). The equality-constrained QP with ``w'_W`` fixed
-   solves exactly through the Schur complement ``S = diag(h_W) - G_WW`` (a
-   Woodbury downdate of L, size |W|):
+1. Active-set phase (the exact finish on the active set identified by the
+   dual iterates). The working set W (bounds held active, with their sides)
+   starts from the bounds that the warm-start dual y_0 clips; cold, W is
+   empty and the first solve is the GFDG step from y = 0 (exact when no
+   bound is active). The equality-constrained QP with ``w'_W`` fixed at
+   ``v_W`` is solved exactly through the Schur complement
+   ``S = diag(h_W) - G_WW`` (a Woodbury downdate of L, size |W|, Cholesky
+   factor extended by one row per added bound):
 
    .. math:: q_W = S^{-1}(\mathrm{diag}(h_W) v_W - e_W), \qquad q_{F} = 0,
 
    whose bound multipliers are ``-side_i h_i q_i`` (>= 0 required: the KKT
-   sign check). Bounds with wrong-sign multipliers are released; then, as in
-   Goldfarb-Idnani's dual method, the most violated free bound is added
-   along a path that keeps every multiplier sign-correct (releasing the one
-   that reaches zero first). Each equality-constrained solve counts as one
-   iteration. It ends with the exact optimum when no free w' violates its
-   bound (KKT), typically after about as many solves as there are active
-   bounds, and after one solve in closed loop when the warm set is right.
-2. GFDG phase (fallback). If the active-set phase hits a linearly dependent
-   working set (near infeasibility) or the iteration budget, plain GFDG with
-   Nesterov momentum and gradient-based adaptive restart (O'Donoghue and
-   Candes) continues from the last point, in the q coordinates, until the
-   tolerance or ``max_iter``.
+   sign check). Bounds of the warm set with wrong-sign multipliers are
+   released; then, as in Goldfarb and Idnani's dual method, the most
+   violated free bound is added along a path that keeps every multiplier
+   sign-correct (releasing the one that reaches zero first). A bound that is
+   linearly dependent on the working set and (6)-(7) takes a pure dual step;
+   when no bound can make way, that is a certificate that (28) has no
+   solution (status ``"infeasible"``). Each equality-constrained solve
+   counts as one iteration. The phase ends at the exact optimum when no
+   free w' violates its bound, after about as many solves as there are
+   active bounds cold, and after one solve in closed loop when the warm set
+   is right.
+2. GFDG phase (fallback and polish). If the active-set phase meets rounding
+   trouble or its budget ``max_active_set``, or its result misses the
+   tolerance, plain GFDG with Nesterov momentum and gradient-based adaptive
+   restart (O'Donoghue and Candes) continues from the last point, in the q
+   coordinates, until the tolerance or ``max_iter``.
 
 Tolerance (``tol``, default 1e-6). The returned point is "optimal" when
 
@@ -75,8 +82,15 @@ sampling instants holds exactly, up to the rounding of ``F F^{-1}``), and
 ``u0`` is clipped to ``[u_min, u_max]``. Non-finite stage data (a NaN state
 estimate) raises :class:`lmpc_cli.errors.RunTimeFailure` before any work.
 
-Compiled kernel: with numba importable, the per-solve kernel is compiled
-(``njit(cache=True)``); without it the same code runs on numpy arrays.
+Compiled kernel: with numba importable, a whole solve (including the
+products that assemble eta_x, eta_u, u0, y and the residual) is one call of
+a kernel compiled with ``njit(cache=True)``, written with loops over
+preallocated buffers. Without numba, or with ``backend="numpy"``, the same
+algorithm runs as array-style numpy code. Measured on the Flying Platform
+(``lmpc bench``, 2-core Xeon, loaded): numba 11-14 us median in closed
+loop and 14-35 us cold (p99 about 0.1-0.2 ms); numpy 75-120 us and
+0.4-0.7 ms (p99 0.8-0.9 ms and 4 ms). First compilation takes about 8 s,
+then it is cached next to the module.
 """
 
 from __future__ import annotations
@@ -98,7 +112,7 @@ except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
 
 #: codes returned by the kernel
-_OPTIMAL, _MAXIT, _DEPENDENT, _NONFINITE, _INFEASIBLE = 0, 1, 2, 3, 4
+_OPTIMAL, _MAXIT, _DEPENDENT, _NONFINITE, _INFEASIBLE, _BADSHAPE = 0, 1, 2, 3, 4, 5
 
 #: a Cholesky pivot below this fraction of h_i is taken as linear dependence
 _PIVOT_TOL = 1e-10
@@ -119,12 +133,12 @@ def _chol(S, hw_W):
 
 
 def _cho_solve(Lc, r):
-    t = scipy.linalg.solve_triangular(Lc, r, lower=True, check_finite=False)
-    return scipy.linalg.solve_triangular(Lc, t, lower=True, trans="T", check_finite=False)
+    """Solve (Lc Lc^T) x = r for one or several right-hand sides (LAPACK potrs)."""
+    return scipy.linalg.cho_solve((Lc, True), r, check_finite=False)
 
 
 # --------------------------------------------------------------------------
-# the kernel: active-set phase, then GFDG in the q coordinates
+# the numpy kernel: active-set phase, then GFDG in the q coordinates
 
 
 def _eqp(G, hw, e, idx, val):
@@ -142,13 +156,14 @@ def _kernel(b, lb, ub, u_warm, use_warm, Linv, P, G, Aw, hw, max_iter, max_as, t
             restart):
     """One solve in the q coordinates; see the module docstring.
 
-    Returns (code, q, u, w, iterations, n_active_set_iterations).
+    Returns (code, q, u, w, iterations, W): W is the working set when the
+    result is its exact solution (else None).
     """
     nw = hw.shape[0]
     w = np.minimum(np.maximum(np.zeros(nw), lb), ub)
     q = np.zeros(nw)
     if not (np.isfinite(b).all() and np.isfinite(lb).all() and np.isfinite(ub).all()):
-        return _NONFINITE, q, q.copy(), w, 0, 0
+        return _NONFINITE, q, q.copy(), w, 0, None
     c = Linv @ b
     e = Aw.T @ c
     rng = ub - lb
@@ -158,15 +173,11 @@ def _kernel(b, lb, ub, u_warm, use_warm, Linv, P, G, Aw, hw, max_iter, max_as, t
     val = np.zeros(nw)
     if use_warm:
         wh0 = -u_warm / hw
-        for i in range(nw):
-            if wh0[i] >= ub[i]:
-                inW[i] = True
-                side[i] = 1.0
-                val[i] = ub[i]
-            elif wh0[i] <= lb[i]:
-                inW[i] = True
-                side[i] = -1.0
-                val[i] = lb[i]
+        hi = wh0 >= ub
+        lo = ~hi & (wh0 <= lb)
+        inW = hi | lo
+        side = hi.astype(float) - lo.astype(float)
+        val = np.where(hi, ub, np.where(lo, lb, 0.0))
     it = 0
     code = _MAXIT
     u = -e
@@ -233,14 +244,12 @@ def _kernel(b, lb, ub, u_warm, use_warm, Linv, P, G, Aw, hw, max_iter, max_as, t
                 xi = _cho_solve(LW, G[idx, j].copy())
                 rdep = -side[j] * side[idx] * hw[idx] * xi / hw[j]
                 mu = -side[idx] * hw[idx] * qW
-                tdual = np.inf
+                blocks = rdep > 1e-14 * (1.0 + np.abs(mu))
                 drop = -1
-                for p in range(idx.size):
-                    if rdep[p] > 1e-14 * (1.0 + abs(mu[p])):
-                        t = max(mu[p], 0.0) / rdep[p]
-                        if t < tdual:
-                            tdual = t
-                            drop = p
+                if blocks.any():
+                    tt = np.where(blocks, np.maximum(mu, 0.0) / np.where(blocks, rdep, 1.0), np.inf)
+                    drop = int(np.argmin(tt))
+                    tdual = tt[drop]
                 if drop < 0:
                     code = _INFEASIBLE  # no bound can make way: (28) has no solution
                     break
@@ -252,21 +261,24 @@ def _kernel(b, lb, ub, u_warm, use_warm, Linv, P, G, Aw, hw, max_iter, max_as, t
                 continue
             first = False
             r0 = hw[idx] * val[idx] - e[idx]
-            q0 = _cho_solve(Lc, r0)
             pj = int(np.searchsorted(idx, j))
-            r1 = r0.copy()
-            r1[pj] = hw[j] * target - e[j]
-            q1 = _cho_solve(Lc, r1)
+            r01 = np.empty((idx.size, 2))
+            r01[:, 0] = r0
+            r01[:, 1] = r0
+            r01[pj, 1] = hw[j] * target - e[j]
+            q01 = _cho_solve(Lc, r01)
+            q0, q1 = q01[:, 0], q01[:, 1]
             m0 = -side[idx] * q0
             m1 = -side[idx] * q1
             tau = 1.0
             drop = -1
-            for p in range(idx.size):
-                if p != pj and m1[p] < 0.0 and m1[p] < m0[p]:
-                    t = max(m0[p], 0.0) / (m0[p] - m1[p])
-                    if t < tau:
-                        tau = t
-                        drop = p
+            blocks = (m1 < 0.0) & (m1 < m0)
+            blocks[pj] = False
+            if blocks.any():
+                tt = np.where(blocks, np.maximum(m0, 0.0) / np.where(blocks, m0 - m1, 1.0), np.inf)
+                p = int(np.argmin(tt))
+                if tt[p] < 1.0:
+                    tau, drop = float(tt[p]), p
             if drop < 0:
                 val[j] = target
                 qW = q1
@@ -295,12 +307,10 @@ def _kernel(b, lb, ub, u_warm, use_warm, Linv, P, G, Aw, hw, max_iter, max_as, t
     wh = -u / hw
     w = np.minimum(np.maximum(wh, lb), ub)
     if code == _OPTIMAL:
-        for p in range(idx.size):
-            i = idx[p]
-            w[i] = min(max(val[i], lb[i]), ub[i])
+        w[idx] = np.minimum(np.maximum(val[idx], lb[idx]), ub[idx])
         g = Aw @ (w - wh - q)
         if np.max(np.abs(g)) <= tol_g:
-            return _OPTIMAL, q, u, w, it, n_as
+            return _OPTIMAL, q, u, w, it, idx
         # rounding: polish with GFDG below (rare)
     # ---- GFDG phase, Nesterov momentum with adaptive restart ---------------
     q_prev = q.copy()
@@ -338,8 +348,8 @@ def _kernel(b, lb, ub, u_warm, use_warm, Linv, P, G, Aw, hw, max_iter, max_as, t
             w = np.minimum(np.maximum(np.zeros(nw), lb), ub)
             q = np.zeros(nw)
             u = -e
-        return (code if code != _OPTIMAL else _MAXIT), q, u, w, it, n_as
-    return _OPTIMAL, q, u, w, it, n_as
+        return (code if code != _OPTIMAL else _MAXIT), q, u, w, it, None
+    return _OPTIMAL, q, u, w, it, None
 
 
 # --------------------------------------------------------------------------
@@ -403,6 +413,15 @@ def _chol_rows(Lc, k0, k, G, hw, W):
     return k
 
 
+def _back_solve_inplace(Lc, k, z, x):
+    """x = Lc^{-T} z (rows/cols < k)."""
+    for i in range(k - 1, -1, -1):
+        a = z[i]
+        for p in range(i + 1, k):
+            a -= Lc[p, i] * x[p]
+        x[i] = a / Lc[i, i]
+
+
 def _cho_solve_inplace(Lc, k, r, x):
     for i in range(k):
         a = r[i]
@@ -416,6 +435,53 @@ def _cho_solve_inplace(Lc, k, r, x):
         x[i] = a / Lc[i, i]
 
 
+def _recon(b, q, XqT, XbT, P, Linv, eta_x, y):
+    """eta_x' = Xq q + Xb b and y = P q - L^{-1} b (q is mostly zero)."""
+    nx = eta_x.shape[0]
+    ny = y.shape[0]
+    _mvT(XbT, b, eta_x)
+    _mvT(Linv, b, y)
+    for i in range(ny):
+        y[i] = -y[i]
+    for i in range(q.shape[0]):
+        qi = q[i]
+        if qi != 0.0:
+            for c in range(nx):
+                eta_x[c] += XqT[i, c] * qi
+            for c in range(ny):
+                y[c] += P[c, i] * qi
+
+
+def _check(eta_x, w, y, b, AeqT, Hx, hx_diag, hx_is_diag, hw, z, g):
+    """g = A_eq z - b (into g); returns ||g||_inf, |y^T g| and the cost f(z)."""
+    nx = eta_x.shape[0]
+    nw = w.shape[0]
+    ny = y.shape[0]
+    for i in range(nx):
+        z[i] = eta_x[i]
+    for i in range(nw):
+        z[nx + i] = w[i]
+    _mvT(AeqT, z, g)
+    res = 0.0
+    gap = 0.0
+    for i in range(ny):
+        g[i] -= b[i]
+        res = max(res, abs(g[i]))
+        gap += y[i] * g[i]
+    f = 0.0
+    if hx_is_diag:
+        for i in range(nx):
+            f += hx_diag[i] * eta_x[i] * eta_x[i]
+    else:
+        hxe = np.empty(nx)
+        _mvT(Hx, eta_x, hxe)
+        for i in range(nx):
+            f += eta_x[i] * hxe[i]
+    for i in range(nw):
+        f += hw[i] * w[i] * w[i]
+    return res, abs(gap), 0.5 * f
+
+
 def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
                  P, G, AwT, Aw, Linv, XqT, XbT, AeqT, Hx, hx_diag, hx_is_diag, hw,
                  FinvT, U0FT, U0T, u_min, u_max, max_iter, max_as, tol, restart):
@@ -425,6 +491,14 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
     nx = XqT.shape[1]
     nbd = b_dyn.shape[0]
     m = u_min.shape[0]
+    eta_x = np.zeros(nx)
+    eta_u = np.zeros(nw)
+    u0 = np.zeros(m)
+    y = np.zeros(ny)
+    if (nbd != nx or b_0.shape[0] != ny - nx or lb.shape[0] != nw
+            or ub.shape[0] != nw or exr.shape[0] != nx or eur.shape[0] != nw
+            or y_warm.shape[0] != ny):
+        return _BADSHAPE, 0, np.inf, np.inf, np.inf, np.inf, eta_x, eta_u, u0, y
     b = np.empty(ny)
     finite = True
     bmax = 0.0
@@ -440,10 +514,6 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
     for i in range(nw):
         if not (math.isfinite(lb[i]) and math.isfinite(ub[i])):
             finite = False
-    eta_x = np.zeros(nx)
-    eta_u = np.zeros(nw)
-    u0 = np.zeros(m)
-    y = np.zeros(ny)
     if not finite:
         return _NONFINITE, 0, np.inf, np.inf, np.inf, np.inf, eta_x, eta_u, u0, y
     tol_g = tol * max(1.0, bmax)
@@ -530,6 +600,7 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
         val[j] = whj
         inW[j] = True
         W[k] = j
+        qW[k] = 0.0      # at its unconstrained value, bound j has a zero multiplier
         k += 1
         first = True
         added = False
@@ -580,17 +651,21 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
                 k = kk
                 kf = min(kf, drop)
                 W[k] = j
+                qW[k] = -tdual / (side[j] * hw[j])   # its multiplier after the dual step
                 k += 1
                 inW[j] = True
                 continue
             first = False
+            # q0 = qW solves the EQP at the current val_j; moving val_j to the
+            # target adds delta S^{-1} e_k, one back substitution (L e_k = e_k / L_kk)
+            for a in range(k - 1):
+                r0[a] = 0.0
+            r0[k - 1] = 1.0 / Lc[k - 1, k - 1]
+            _back_solve_inplace(Lc, k, r0, q1)
+            delta = hw[j] * (target - val[j])
             for a in range(k):
-                ia = W[a]
-                r0[a] = hw[ia] * val[ia] - e[ia]
-                r1[a] = r0[a]
-            r1[k - 1] = hw[j] * target - e[j]
-            _cho_solve_inplace(Lc, k, r0, q0)
-            _cho_solve_inplace(Lc, k, r1, q1)
+                q0[a] = qW[a]
+                q1[a] = qW[a] + delta * q1[a]
             tau = 1.0
             drop = -1
             for a in range(k - 1):
@@ -623,7 +698,14 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
             break
         if added:
             _u_of_q(G, e, W, k, qW, u)
-    if code != _OPTIMAL and k > 0:
+    if code == _OPTIMAL and k > 0 and kf == k:
+        # (q, u) were updated along the way: recompute them from the factor
+        for a in range(k):
+            r0[a] = hw[W[a]] * val[W[a]] - e[W[a]]
+        _cho_solve_inplace(Lc, k, r0, qW)
+        _u_of_q(G, e, W, k, qW, u)
+    elif k > 0:
+        # make (q, u) the exact solution of the final working set
         if not _eqp_loops(G, hw, e, W, k, val, Lc, r0, qW, u):
             k = 0
             for i in range(nw):
@@ -636,8 +718,10 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
         wh[i] = -u[i] / hw[i]
         w[i] = min(max(wh[i], lb[i]), ub[i])
     done = False
+    exact = False   # done with the exact solution of the working set W[:k] (factor in Lc)
     gbuf = np.empty(ny)
     rbuf = np.empty(nw)
+    un_ref = np.empty(nw)
     if code == _OPTIMAL:
         for a in range(k):
             ia = W[a]
@@ -649,6 +733,7 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
         for i in range(ny):
             gmax = max(gmax, abs(gbuf[i]))
         done = gmax <= tol_g
+        exact = done
     # ---- GFDG phase --------------------------------------------------------
     if not done and code != _INFEASIBLE:
         q_prev = q.copy()
@@ -706,46 +791,47 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
                     q[i] = 0.0
                     u[i] = -e[i]
                     w[i] = min(max(e[i] / hw[i], lb[i]), ub[i])
-    if done:
-        code = _OPTIMAL
-    elif code == _OPTIMAL:
-        code = _MAXIT
-    # ---- outputs: eta_x' = Xq q + Xb b, y = P q - L^{-1} b -------------------
-    _mvT(XbT, b, eta_x)
-    _mvT(Linv, b, y)
-    for i in range(ny):
-        y[i] = -y[i]
-    for i in range(nw):
-        qi = q[i]
-        if qi != 0.0:
-            for c in range(nx):
-                eta_x[c] += XqT[i, c] * qi
-            for c in range(ny):
-                y[c] += P[c, i] * qi
+    # ---- outputs: eta_x' = Xq q + Xb b, y = P q - L^{-1} b, honest residual ----
+    _recon(b, q, XqT, XbT, P, Linv, eta_x, y)
     z = np.empty(nx + nw)
-    for i in range(nx):
-        z[i] = eta_x[i]
-    for i in range(nw):
-        z[nx + i] = w[i]
-    _mvT(AeqT, z, gbuf)
-    res = 0.0
-    gap = 0.0
-    for i in range(ny):
-        gi = gbuf[i] - b[i]
-        res = max(res, abs(gi))
-        gap += y[i] * gi
-    f = 0.0
-    if hx_is_diag:
-        for i in range(nx):
-            f += hx_diag[i] * eta_x[i] * eta_x[i]
-    else:
-        hxe = np.empty(nx)
-        _mvT(Hx, eta_x, hxe)
-        for i in range(nx):
-            f += eta_x[i] * hxe[i]
-    for i in range(nw):
-        f += hw[i] * w[i] * w[i]
-    f *= 0.5
+    res, gap, f = _check(eta_x, w, y, b, AeqT, Hx, hx_diag, hx_is_diag, hw, z, gbuf)
+    ok = res <= tol_g and gap <= tol * max(1.0, f)
+    if done and exact and not ok:
+        # iterative refinement on the working set (rounding of an ill-conditioned
+        # problem): the EQP of W for the right-hand side -(A_eq z - b), w'_W held
+        bneg = np.empty(ny)
+        e2 = np.empty(nw)
+        q2 = np.zeros(nw)
+        dx = np.empty(nx)
+        dy = np.empty(ny)
+        for _ in range(2):
+            for i in range(ny):
+                bneg[i] = -gbuf[i]
+            _mvT(P, bneg, e2)
+            for a in range(k):
+                r0[a] = -e2[W[a]]
+            _cho_solve_inplace(Lc, k, r0, qW)
+            _u_of_q(G, e2, W, k, qW, un_ref)
+            for i in range(nw):
+                q2[i] = 0.0
+            for a in range(k):
+                q2[W[a]] = qW[a]
+            for i in range(nw):
+                if not inW[i]:
+                    w[i] = min(max(w[i] - un_ref[i] / hw[i], lb[i]), ub[i])
+            _recon(bneg, q2, XqT, XbT, P, Linv, dx, dy)
+            for i in range(nx):
+                eta_x[i] += dx[i]
+            for i in range(ny):
+                y[i] += dy[i]
+            res, gap, f = _check(eta_x, w, y, b, AeqT, Hx, hx_diag, hx_is_diag, hw, z, gbuf)
+            ok = res <= tol_g and gap <= tol * max(1.0, f)
+            if ok:
+                break
+    if ok:
+        code = _OPTIMAL
+    elif code != _INFEASIBLE:
+        code = _MAXIT
     _mvT(FinvT, w, eta_u)
     _mvT(U0FT, w, u0)
     ur = np.empty(m)
@@ -756,14 +842,17 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
         eta_x[i] += exr[i]
     for i in range(nw):
         eta_u[i] += eur[i]
-    return code, it, res, abs(gap), f, max(1.0, bmax), eta_x, eta_u, u0, y
+    return code, it, res, gap, f, max(1.0, bmax), eta_x, eta_u, u0, y
 
 
 if HAVE_NUMBA:
     _mvT = _numba.njit(cache=True)(_mvT)
     _chol_rows = _numba.njit(cache=True)(_chol_rows)
     _cho_solve_inplace = _numba.njit(cache=True)(_cho_solve_inplace)
+    _back_solve_inplace = _numba.njit(cache=True)(_back_solve_inplace)
     _u_of_q = _numba.njit(cache=True)(_u_of_q)
+    _recon = _numba.njit(cache=True)(_recon)
+    _check = _numba.njit(cache=True)(_check)
     _eqp_loops = _numba.njit(cache=True)(_eqp_loops)
     _solve_compiled = _numba.njit(cache=True)(_solve_loops)
 else:  # pragma: no cover
@@ -882,6 +971,8 @@ class GFDGSolver:
                            self.AeqT, self.Hx, self._hx_diag, self._hx_is_diag, self.hw,
                            self._FinvT, self._U0FT, self._U0T, self.u_min, self.u_max,
                            self.max_iter, self.max_as, self.tol, self.restart)
+            _compile_once(self)
+        self._sizes = (nx, n, nw, nw, nx, nw)
 
     # ------------------------------------------------------------------
     def solve(self, data: StageData, warm: np.ndarray | None = None) -> SolveResult:
@@ -902,15 +993,18 @@ class GFDGSolver:
         ------
         RunTimeFailure : the stage data contain NaN or inf.
         """
+        arrs = (data.b_dyn, data.b_0, data.lb, data.ub, data.eta_x_ref, data.eta_u_ref)
         if self._cargs is not None:
-            if warm is None:
-                code, it, res, gap, f, bnorm, eta_x, eta_u, u0, y = _solve_compiled(
-                    data.b_dyn, data.b_0, data.lb, data.ub, data.eta_x_ref, data.eta_u_ref,
-                    self._zeros_y, False, *self._cargs)
-            else:
-                code, it, res, gap, f, bnorm, eta_x, eta_u, u0, y = _solve_compiled(
-                    data.b_dyn, data.b_0, data.lb, data.ub, data.eta_x_ref, data.eta_u_ref,
-                    warm, True, *self._cargs)
+            use = warm is not None
+            try:
+                out = _solve_compiled(*arrs, warm if use else self._zeros_y, use, *self._cargs)
+            except TypeError:  # not float64 / contiguous / writable: copy (compilation is disabled)
+                arrs = tuple(np.array(a, dtype=np.float64) for a in arrs)
+                wv = np.array(warm, dtype=np.float64) if use else self._zeros_y
+                out = _solve_compiled(*arrs, wv, use, *self._cargs)
+            code, it, res, gap, f, bnorm, eta_x, eta_u, u0, y = out
+            if code == _BADSHAPE:
+                self._check_shapes(arrs, warm)
             if code == _NONFINITE:
                 raise RunTimeFailure(_NONFINITE_MSG)
             tol = self.tol
@@ -919,7 +1013,17 @@ class GFDGSolver:
             else:
                 status = "infeasible" if code == _INFEASIBLE else "max_iter"
             return SolveResult(status, eta_x, eta_u, u0, it, res, y)
+        self._check_shapes(arrs, warm)
         return self._solve_numpy(data, warm)
+
+    def _check_shapes(self, arrs: tuple, warm: np.ndarray | None) -> None:
+        sizes = self._sizes
+        if any(np.shape(a) != (nsz,) for a, nsz in zip(arrs, sizes)):
+            raise ConfigError(f"solver gfdg: stage data of shapes {[np.shape(x) for x in arrs]} "
+                              f"do not match this problem (expected lengths {list(sizes)})")
+        if warm is not None and np.shape(warm) != self._zeros_y.shape:
+            raise ConfigError(f"solver gfdg: warm start of shape {np.shape(warm)}, expected "
+                              f"{self._zeros_y.shape} (the dual of a solve of the same problem)")
 
     def _status(self, code: int, res: float, gap: float, f: float, bnorm: float) -> str:
         if res <= self.tol * bnorm and gap <= self.tol * max(1.0, f):
@@ -931,17 +1035,40 @@ class GFDGSolver:
         use_warm = warm is not None
         u_warm = self.Aw.T @ warm if use_warm else self._zeros_u
         bnorm = max(1.0, float(np.max(np.abs(b)))) if np.all(np.isfinite(b)) else np.inf
-        code, q, u, w, it, _n_as = _kernel(
+        code, q, u, w, it, W = _kernel(
             b, data.lb, data.ub, u_warm, use_warm, self.Linv, self.P, self.G, self.Aw,
             self.hw, self.max_iter, self.max_as, 1e-3 * self.tol, self.tol * bnorm, self.restart)
         if code == _NONFINITE:
             raise RunTimeFailure(_NONFINITE_MSG)
-        eta_x = self._Xq @ q + self._Xb @ b
-        y = self.P @ q - self.Linv @ b
-        g = self.Aeq @ np.concatenate((eta_x, w)) - b
-        res = float(np.max(np.abs(g)))
-        f = 0.5 * float(eta_x @ (self.Hx @ eta_x) + (self.hw * w) @ w)
-        gap = abs(float(y @ g))
+
+        def recon(bv, qv):
+            return self._Xq @ qv + self._Xb @ bv, self.P @ qv - self.Linv @ bv
+
+        def check(eta_x, w, y):
+            g = self.Aeq @ np.concatenate((eta_x, w)) - b
+            f = 0.5 * float(eta_x @ (self.Hx @ eta_x) + (self.hw * w) @ w)
+            return g, float(np.max(np.abs(g))), abs(float(y @ g)), f
+
+        eta_x, y = recon(b, q)
+        g, res, gap, f = check(eta_x, w, y)
+        if W is not None and self._status(code, res, gap, f, bnorm) != "optimal":
+            # iterative refinement on the working set, as in the compiled kernel
+            free = np.ones(w.size, dtype=bool)
+            free[W] = False
+            S = np.diag(self.hw[W]) - self.G[np.ix_(W, W)]
+            for _ in range(2):
+                e2 = self.P.T @ (-g)
+                q2 = np.zeros_like(q)
+                if W.size:
+                    q2[W] = np.linalg.solve(S, -e2[W])
+                u2 = self.G @ q2 - e2
+                w = w.copy()
+                w[free] = np.clip(w[free] - u2[free] / self.hw[free], data.lb[free], data.ub[free])
+                dx, dy = recon(-g, q2)
+                eta_x, y = eta_x + dx, y + dy
+                g, res, gap, f = check(eta_x, w, y)
+                if self._status(code, res, gap, f, bnorm) == "optimal":
+                    break
         u0 = np.clip(self._U0F @ w + self._U0 @ data.eta_u_ref, self.u_min, self.u_max)
         return SolveResult(self._status(code, res, gap, f, bnorm), eta_x + data.eta_x_ref,
                            self.Finv @ w + data.eta_u_ref, u0, int(it), res, y)
@@ -968,11 +1095,12 @@ class GFDGSolver:
         * ``"zero"``: None (every solve cold).
 
         Measured (``lmpc bench``, Flying Platform regulation at 100 Hz, 20
-        runs of 2 s, a third of the steps saturated): keep 12 us median, 52 us
-        p99, 5 iterations p99; shift 14 / 99 us, 27 iterations p99; zero
-        12 / 63 us, 29 iterations p99. The active set at the Gauss-Laguerre
-        instants changes little in 10 ms, and the least-squares shift of y
-        misplaces the bounds that are active, so ``keep`` is the default.
+        runs of 2 s, a third of the steps saturated; times on a loaded 2-core
+        machine): keep 5 iterations p99 (about 10-13 us median, 50-90 us p99
+        when the machine is quiet); shift 27 iterations p99; zero 29. The
+        active set at the sampling instants changes little in 10 ms, while
+        the least-squares shift of y misplaces the bounds that are active,
+        so ``keep`` is the default.
         """
         if dual is None or self.warm_mode == "zero":
             return None
@@ -1002,3 +1130,26 @@ class GFDGSolver:
 
 _NONFINITE_MSG = ("solver gfdg: the stage data are not finite "
                   "(NaN or inf in the state estimate or the reference)")
+
+
+def _compile_once(solver: GFDGSolver) -> None:
+    """Compile (or load from the cache) the kernel now, then forbid new specializations.
+
+    A first solve in the control loop would otherwise pay the compilation;
+    and input arrays of another dtype or layout would trigger a new one.
+    With compilation disabled they raise TypeError, and :meth:`solve`
+    converts them instead.
+    """
+    global _COMPILED
+    if _COMPILED:
+        return
+    qp = solver.qp
+    nx, nw = qp.n * qp.s, qp.m * qp.s
+    z = np.zeros
+    _solve_compiled(z(nx), z(qp.n), -np.ones(nw), np.ones(nw), z(nx), z(nw), solver._zeros_y,
+                    False, *solver._cargs)
+    _solve_compiled.disable_compile()
+    _COMPILED = True
+
+
+_COMPILED = False

@@ -1,0 +1,310 @@
+r"""The real-time flight over the UDP link: ``lmpc fly --plant udp://HOST:PORT``.
+
+The loop of :func:`lmpc_cli.fly.fly`, but against a vehicle on the wire
+protocol of ``docs/protocol.md`` and paced by the monotonic clock
+(``time.perf_counter``) at 1/Ts:
+
+1. *Handshake.* Heartbeats carrying the plan's initial state ``plan.x[0]``
+   go out every period until the vehicle's states acknowledge one (timeout:
+   aborted, "no state from vehicle"). The vehicle puts itself in that state.
+   A few more states fix the phase of the controller's ticks: half a period
+   after the earliest arrival phase seen, so arrival jitter of up to Ts/2
+   either way never moves a state to the wrong tick.
+2. *Each tick k* (deadline :math:`t_0 + k T_s`): sleep to the deadline, drain
+   the socket without blocking and take the newest valid state; without one
+   this period, predict the estimate one period ahead with the model,
+   :math:`\hat x \leftarrow A_d \hat x + B_d u_{k-1}` (zero-order hold);
+   check safety; solve (28)/(41) with the :class:`~lmpc_cli.track.Tracker`;
+   send the command.
+3. *Timing.* Per step: ``solve_s``, ``step_s`` (tick wake-up, when the state
+   is read, to command sent), and ``deadline_miss`` (the command went out
+   more than a period after the step's deadline: the step overran its
+   period, or the loop woke a period or more late). A loop that wakes that
+   late skips to the step due now, as a real-time loop must: the skipped
+   steps are logged as misses with the command the vehicle held, the
+   model's prediction of the state and zero solve time. Summaries (deadline
+   misses, wake-up lateness = jitter, link counters) go to the flight's
+   ``extra``, written as root attributes.
+
+Safety (abort = stop commanding, send a disarm, return the log with status
+``aborted`` and the reason): no fresh state for
+``cfg.safety.state_timeout_periods`` periods; the estimate leaves the box
+``box_min``/``box_max`` or tilts beyond ``max_tilt``; the solver fails
+``max_nonconverged`` times in a row; the vehicle reports it disarmed itself;
+Ctrl-C. A completed flight ends with a disarm too (end of session). The
+vehicle's true state is unknown here: ``x_true`` is None.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import time
+from typing import Callable
+
+import numpy as np
+import scipy.linalg
+
+from .artifacts import Flight, Plan
+from .config import ExperimentConfig
+from .errors import ConfigError
+from .fly import FlyOptions
+from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
+from .track import Tracker
+
+#: disarm commands sent at the end of a flight (a lost one would leave the vehicle to its failsafe)
+DISARM_REPEAT = 3
+
+
+def discretize(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""Zero-order-hold discretization used by the state predictor.
+
+    .. math:: \begin{bmatrix} A_d & B_d \\ 0 & I \end{bmatrix}
+              = \exp\left(\begin{bmatrix} A & B \\ 0 & 0 \end{bmatrix} T_s\right)
+
+    A : (n, n) 1/s; B : (n, m); Ts : s. Returns Ad (n, n), Bd (n, m).
+    """
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = scipy.linalg.expm(M * Ts)
+    return E[:n, :n], E[:n, n:]
+
+
+def tick_phase(arrivals: np.ndarray, Ts: float) -> float:
+    """The earliest arrival phase of a periodic stream, as an absolute time.
+
+    arrivals : (N,) read times of successive states, s (monotonic clock).
+    Returns the time t_a such that every arrival is at t_a + j Ts + e with
+    e >= 0 the smallest possible (e in [0, Ts/2) for a stream of period Ts).
+    """
+    a = np.asarray(arrivals, dtype=float)
+    r = np.mod(a - a[0] + 0.5 * Ts, Ts) - 0.5 * Ts
+    return float(a[0] + np.min(r))
+
+
+def _handshake(vehicle: UdpVehicle, x_init: np.ndarray, Ts: float, timeout_s: float,
+               lock_states: int) -> float | None:
+    """Heartbeats until the vehicle acknowledges; the first tick's time, or None on timeout."""
+    perf = time.perf_counter
+    t_end = perf() + timeout_s
+    next_hb = perf()
+    arrivals: list[float] = []
+    while len(arrivals) <= lock_states:
+        now = perf()
+        if now >= t_end:
+            return None
+        if now >= next_hb:
+            vehicle.send_heartbeat(x_init)
+            next_hb = now + Ts
+        if vehicle.wait(min(next_hb, t_end) - now):
+            st = vehicle.poll()
+            if st is not None and st.ack > 0 and not st.armed:
+                arrivals.append(vehicle.latest_time)
+    t_a = tick_phase(np.array(arrivals), Ts) + 0.5 * Ts
+    return t_a + math.ceil((perf() - t_a) / Ts + 1e-9) * Ts
+
+
+def _no_state_reason(vehicle: UdpVehicle, url: str, timeout_s: float, n: int, m: int) -> str:
+    reason = f"no state from vehicle at {url} within {timeout_s:g} s"
+    if vehicle.peer_dims is not None:
+        vn, vm = vehicle.peer_dims
+        return reason + f": the vehicle's model has n={vn}, m={vm}, the plan's n={n}, m={m}"
+    if vehicle.dropped:
+        return reason + ": datagrams dropped (" + ", ".join(f"{k}: {v}" for k, v in
+                                                           sorted(vehicle.dropped.items())) + ")"
+    return reason
+
+
+def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions, url: str,
+            progress: Callable[[int, int], None] | None = None, *, handshake_timeout_s: float = 3.0,
+            lock_states: int = 5, vehicle: UdpVehicle | None = None,
+            rt_priority: int | None = None) -> Flight:
+    """Fly ``plan`` in real time against the vehicle at ``url`` (``udp://HOST:PORT``).
+
+    Parameters
+    ----------
+    plan, plan_sha256, cfg, opts : as :func:`lmpc_cli.fly.fly` (``opts.plant`` is ignored:
+        the plant is ``url``; ``opts.seed`` is only recorded)
+    url : the vehicle, ``udp://HOST:PORT``
+    progress : called with (steps done, K) every 10 steps
+    handshake_timeout_s : how long to wait for the vehicle's first state, s
+    lock_states : states received after the acknowledgement to fix the tick phase
+    vehicle : an open :class:`UdpVehicle` to use instead of opening one (tests)
+    rt_priority : run the loop under SCHED_FIFO at this priority (1..99) if the
+        system allows (recorded in ``extra["rt_priority"]``, -1 if refused)
+
+    Returns
+    -------
+    Flight with status ``completed`` or ``aborted`` and the reason; ``plant`` is
+    ``url``, ``x_true`` None, ``deadline_miss`` per step, and ``extra`` with the
+    timing and link figures (see the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        For a malformed URL or controller option (before anything is sent).
+    """
+    if opts.controller != "pmpc":
+        raise ConfigError(f"--controller: expected 'pmpc', got {opts.controller!r}")
+    parse_url(url)
+    ctrl, safety, model = cfg.controller, cfg.safety, plan.model
+    solver = opts.solver or ctrl.solver
+    tracker = Tracker(plan, ctrl.Q, ctrl.R, solver=solver, tol=ctrl.tol, max_iter=ctrl.max_iter)
+    K, n, m, Ts = plan.t.size, model.n, model.m, plan.Ts
+    tracker.step(0, plan.x[0])  # warm-up: JIT compilation and caches, off the clock
+    tracker.reset()
+    Ad, Bd = discretize(model.A, model.B, Ts)
+    names = model.state_names
+    pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
+    tilt = [names.index(c) for c in ("roll", "pitch")] if {"roll", "pitch"} <= set(names) else []
+    timeout_s = safety.state_timeout_periods * Ts
+
+    X = np.full((K, n), np.nan)
+    U = np.full((K, m), np.nan)
+    solve_s, step_s, late = np.zeros(K), np.zeros(K), np.zeros(K)
+    iters = np.zeros(K, dtype=np.int64)
+    conv = np.zeros(K, dtype=bool)
+    miss = np.zeros(K, dtype=bool)
+    fresh = np.zeros(K, dtype=bool)
+    ran = np.zeros(K, dtype=bool)  # the step was computed (not skipped after a late wake-up)
+    status, reason = "completed", ""
+    k_done, consecutive, vehicle_armed, failsafe_states = 0, 0, False, 0
+    perf = time.perf_counter
+    own = vehicle is None
+    vehicle = vehicle if vehicle is not None else UdpVehicle(url, n, m, Ts)
+    wall0 = perf()
+    t_first = None
+    gc_enabled = gc.isenabled()
+    old_sched = None
+    try:
+        gc.collect()  # before the handshake: a full collection can take longer than a period
+        gc.freeze()
+        old_sched = set_realtime_priority(rt_priority)
+        t_first = _handshake(vehicle, plan.x[0], Ts, handshake_timeout_s, lock_states)
+        if t_first is None:
+            status, reason = "aborted", _no_state_reason(vehicle, url, handshake_timeout_s, n, m)
+        else:
+            x_est, u_prev = vehicle.latest.values.copy(), np.zeros(m)
+            gc.disable()  # no collector pauses inside the loop (it allocates no reference cycles)
+            wall0 = perf()
+            k, next_report = 0, 10
+            while k < K:
+                deadline = t_first + k * Ts
+                now = perf()
+                if deadline > now:
+                    time.sleep(deadline - now)
+                wake = perf()
+                lateness = wake - deadline
+                if lateness >= Ts:
+                    # woke a period or more late: skip to the step due now; over the skipped
+                    # periods the vehicle held the last command (logged so, with the prediction)
+                    k_now = min(int((wake - t_first) // Ts), K - 1)
+                    for j in range(k, k_now):
+                        x_est = Ad @ x_est + Bd @ u_prev
+                        X[j], U[j], conv[j], miss[j] = x_est, u_prev, True, True
+                    k_done = k = k_now
+                    deadline = t_first + k * Ts
+                late[k], ran[k] = lateness, True
+                st = vehicle.poll()
+                t_k = k * Ts
+                if st is not None:
+                    x_est, fresh[k] = st.values.copy(), True
+                    if st.armed:
+                        vehicle_armed = True
+                    elif vehicle_armed:
+                        status, reason = "aborted", f"the vehicle disarmed itself at t = {t_k:.2f} s"
+                        break
+                    failsafe_states += st.failsafe
+                else:
+                    x_est = Ad @ x_est + Bd @ u_prev
+                age = wake - vehicle.latest_time
+                if age > timeout_s:
+                    status, reason = "aborted", (
+                        f"no fresh state from the vehicle for {age / Ts:.1f} periods (timeout "
+                        f"{safety.state_timeout_periods}) at t = {t_k:.2f} s")
+                    break
+                ts = perf()
+                res = tracker.step(k, x_est)
+                solve_s[k] = perf() - ts
+                u = res.u0
+                X[k], U[k], iters[k], conv[k] = x_est, u, res.iterations, res.converged
+                k_done = k + 1
+                consecutive = 0 if res.converged else consecutive + 1
+                if consecutive >= safety.max_nonconverged:
+                    status, reason = "aborted", (f"solver did not converge for {consecutive} consecutive "
+                                                 f"steps (t = {t_k:.2f} s)")
+                elif pos and (np.any(x_est[pos] < safety.box_min) or np.any(x_est[pos] > safety.box_max)):
+                    status, reason = "aborted", f"position left the safety box at t = {t_k:.2f} s"
+                elif tilt and np.any(np.abs(x_est[tilt]) > safety.max_tilt):
+                    status, reason = "aborted", f"tilt exceeded {safety.max_tilt:g} rad at t = {t_k:.2f} s"
+                if status != "completed":
+                    step_s[k] = perf() - wake
+                    break
+                vehicle.send_command(u, armed=True)
+                t_out = perf()
+                step_s[k] = t_out - wake
+                miss[k] = t_out - deadline > Ts
+                u_prev = u
+                k += 1
+                if progress is not None and (k >= next_report or k == K):
+                    progress(k, K)
+                    next_report = k + 10
+    except KeyboardInterrupt:
+        status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
+    finally:
+        restore_priority(old_sched)
+        if gc_enabled:
+            gc.enable()
+        gc.unfreeze()
+        for _ in range(DISARM_REPEAT):
+            vehicle.send_command(np.zeros(m), armed=False)
+        link_stats = vehicle.stats()
+        if own:
+            vehicle.close()
+    wall = perf() - wall0
+    sl = slice(0, k_done)
+    extra = _figures(late[sl], step_s[sl], solve_s[sl], miss[sl], fresh[sl], ran[sl], Ts)
+    extra.update({
+        "ideal": bool(opts.ideal), "wall_time_s": wall,
+        "realtime_factor": (k_done * Ts) / wall if wall > 0 and k_done else 0.0,
+        "protocol_version": VERSION, "vehicle_failsafe_states": int(failsafe_states),
+        "rt_priority": -1 if rt_priority is None or old_sched is None else int(rt_priority),
+        "packets_received": int(link_stats["received"].get("state", 0)),
+        "packets_dropped": int(sum(link_stats["dropped"].values())),
+        "packets_missing": int(link_stats["missing"]),
+        "packets_superseded": int(link_stats["superseded"]),
+        "commands_sent": int(link_stats["sent"].get("command", 0)),
+        "heartbeats_sent": int(link_stats["sent"].get("heartbeat", 0)),
+        "link_stats": json.dumps(link_stats, sort_keys=True),
+    })
+    for r, c in link_stats["dropped"].items():
+        extra[f"packets_dropped_{r}"] = int(c)
+    return Flight(
+        plan_sha256=plan_sha256, plant=str(url), controller=opts.controller, solver=solver, seed=opts.seed,
+        trial=opts.trial, status=status, status_reason=reason, t=plan.t[sl].copy(), x=X[sl], u=U[sl],
+        x_ref=tracker.x_ref[sl].copy(), u_ref=tracker.u_ref[sl].copy(), x_true=None, solve_s=solve_s[sl],
+        iterations=iters[sl], step_s=step_s[sl], deadline_miss=miss[sl], converged=conv[sl],
+        config_yaml=cfg.to_yaml(), model=model, extra=extra)
+
+
+def _figures(late: np.ndarray, step_s: np.ndarray, solve_s: np.ndarray, miss: np.ndarray,
+             fresh: np.ndarray, ran: np.ndarray, Ts: float) -> dict:
+    """Timing summaries of a flight (s, except counts); lateness and step times over the
+    steps computed, ``ran`` (K,) bool, the others were skipped after a late wake-up."""
+    late, step_s, solve_s = late[ran], step_s[ran], solve_s[ran]
+
+    def q(a: np.ndarray, p: float) -> float:
+        return float(np.percentile(a, p)) if a.size else 0.0
+
+    return {
+        "deadline_misses": int(np.sum(miss)), "late_wakeups": int(np.sum(late >= Ts)),
+        "steps_skipped": int(ran.size - np.sum(ran)),
+        "jitter_median_s": q(late, 50), "jitter_p99_s": q(late, 99),
+        "jitter_max_s": float(np.max(late)) if late.size else 0.0,
+        "step_median_s": q(step_s, 50), "step_p99_s": q(step_s, 99),
+        "step_max_s": float(np.max(step_s)) if step_s.size else 0.0,
+        "solve_p99_s": q(solve_s, 99),
+        "states_fresh": int(np.sum(fresh)), "states_predicted": int(np.sum(ran) - np.sum(fresh)),
+    }

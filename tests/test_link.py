@@ -1,0 +1,528 @@
+"""The UDP vehicle link (docs/protocol.md): wire protocol, the SITL vehicle, the real-time loop.
+
+Layers: pure packing and validation (round trips, every rejection reason,
+property-based fuzzing with hypothesis); the sequence filter; the sockets
+of each side in-process; then flights of a short circle (2 s circle, 0.5 s
+lead-in and lead-out) through the link against ``python -m lmpc_cli.sitl``
+in a separate process. Every socket is on 127.0.0.1; every wait is bounded.
+
+Timing on the shared 2-core test machine is noisy: any process, even under
+SCHED_FIFO, is sometimes descheduled for tens of ms. So deadline misses are
+judged against a canary process running a bare 100 Hz sleep loop during the
+same flight, and flights that must complete use a state timeout of 20
+periods instead of the default 3 (which the vehicle-kill test exercises).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import select
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+import zlib
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from lmpc_cli import artifacts as art
+from lmpc_cli import realtime, sitl
+from lmpc_cli.config import load_config
+from lmpc_cli.errors import ConfigError, LmpcError
+from lmpc_cli.fly import FlyOptions, fly, tracking_errors
+from lmpc_cli.generate import generate
+from lmpc_cli.plants import link
+from lmpc_cli.plants.link import (FLAG_ARMED, FLAG_FAILSAFE, HEADER_SIZE, REJECT_REASONS, MsgType,
+                                  SequenceFilter, UdpVehicle, pack, pack_command, pack_heartbeat,
+                                  pack_state, unpack)
+from tests.conftest import CONFIGS, write_config
+
+LOCAL = "127.0.0.1"
+N, M = 12, 9
+
+
+def _reseal(data: bytes) -> bytes:
+    """Recompute the CRC of a tampered datagram (so a check after the checksum is reached)."""
+    return data[:-4] + struct.pack("<I", zlib.crc32(data[:-4]))
+
+
+def _poke(data: bytes, offset: int, fmt: str, value) -> bytes:
+    b = bytearray(data)
+    struct.pack_into(fmt, b, offset, value)
+    return _reseal(bytes(b))
+
+
+def _state(seq=1, stamp=0.5, x=None, flags=0, ack=0) -> bytes:
+    x = np.arange(N, dtype=float) * 0.1 if x is None else x
+    return pack_state(seq, stamp, x, M, flags, ack)
+
+
+# ----------------------------------------------------------------------------- protocol
+
+
+def test_state_command_heartbeat_round_trip():
+    x = np.linspace(-1, 1, N)
+    msg, why = unpack(pack_state(7, 12.25, x, M, FLAG_ARMED | FLAG_FAILSAFE, ack=5), N, M)
+    assert why == "" and msg.type == MsgType.STATE
+    assert (msg.seq, msg.ack, msg.stamp, msg.n, msg.m) == (7, 5, 12.25, N, M)
+    assert msg.armed and msg.failsafe
+    np.testing.assert_array_equal(msg.values, x)
+
+    u = np.linspace(-0.5, 0.5, M)
+    msg, why = unpack(pack_command(8, 1.0, u, N, armed=True, ack=7), N, M)
+    assert why == "" and msg.type == MsgType.COMMAND and msg.armed and not msg.failsafe
+    np.testing.assert_array_equal(msg.values, u)
+    msg, _ = unpack(pack_command(9, 1.0, u, N, armed=False), N, M)
+    assert not msg.armed
+
+    msg, why = unpack(pack_heartbeat(10, 2.0, N, M), N, M)
+    assert why == "" and msg.type == MsgType.HEARTBEAT and msg.values.shape == (0,)
+    msg, why = unpack(pack_heartbeat(11, 2.0, N, M, x_init=x), N, M)
+    assert why == "" and msg.values.shape == (N,)
+
+
+def test_layout_is_fixed_little_endian():
+    """The byte layout of docs/protocol.md, checked field by field."""
+    data = pack_state(0x01020304, 1.5, np.ones(N), M, FLAG_ARMED, ack=0x0A0B0C0D)
+    assert len(data) == HEADER_SIZE + 8 * N + 4 == 128
+    assert data[0:4] == b"LMPC" and data[4] == 1 and data[5] == 1 and data[6] == N and data[7] == M
+    assert struct.unpack_from("<HHIId", data, 8) == (8 * N, FLAG_ARMED, 0x01020304, 0x0A0B0C0D, 1.5)
+    assert struct.unpack_from(f"<{N}d", data, 28) == (1.0,) * N
+    assert struct.unpack_from("<I", data, len(data) - 4)[0] == zlib.crc32(data[:-4])
+
+
+GOOD = _state()
+
+
+@pytest.mark.parametrize("data, n, m, reason", [
+    (GOOD[:-1] + bytes([GOOD[-1] ^ 0xFF]), N, M, "checksum"),         # corrupted checksum
+    (GOOD[:40] + bytes([GOOD[40] ^ 0x01]) + GOOD[41:], N, M, "checksum"),  # a flipped payload bit
+    (b"XMPC" + GOOD[4:], N, M, "magic"),
+    (_poke(GOOD, 4, "<B", 2), N, M, "version"),
+    (_poke(GOOD, 5, "<B", 9), N, M, "type"),
+    (_poke(GOOD, 8, "<H", 8 * N - 8), N, M, "length"),                # declares less than it carries
+    (_reseal(GOOD[:-4] + b"\x00" * 8 + GOOD[-4:]), N, M, "length"),  # carries more than declared
+    (_poke(GOOD, 6, "<B", N - 1), None, None, "length"),              # n inconsistent with the payload
+    (_poke(GOOD, 8, "<H", 8 * N + 8), N, M, "truncated"),             # declares more than it carries
+    (GOOD[:-1], N, M, "truncated"),
+    (GOOD[:HEADER_SIZE], N, M, "truncated"),
+    (b"", N, M, "truncated"),
+    (_poke(GOOD, 10, "<H", 0x0004), N, M, "header"),                  # a reserved flag bit
+    (_poke(GOOD, 12, "<I", 0), N, M, "header"),                       # seq 0 is never sent
+    (_poke(GOOD, 28, "<d", float("nan")), N, M, "nonfinite"),
+    (_poke(GOOD, 20, "<d", float("inf")), N, M, "nonfinite"),         # the stamp
+    (GOOD, 4, M, "dimension"),                                        # the receiver's model has n = 4
+    (GOOD, N, 4, "dimension"),                                        # ... or m = 4
+    (pack_command(1, 0.0, np.zeros(4), N, True), N, M, "dimension"),
+])
+def test_malformed_datagrams_are_rejected_with_the_reason(data, n, m, reason):
+    assert unpack(data, n, m) == (None, reason)
+
+
+def test_pack_refuses_bad_fields():
+    with pytest.raises(LmpcError, match="seq must be"):
+        pack_state(0, 0.0, np.zeros(N), M)
+    with pytest.raises(LmpcError, match="carries 9 values, got 8"):
+        pack(MsgType.COMMAND, 1, 0.0, N, M, np.zeros(8))
+    with pytest.raises(LmpcError, match="NaN or infinite"):
+        pack_state(1, 0.0, np.full(N, np.nan), M)
+    with pytest.raises(LmpcError, match="flags"):
+        pack(MsgType.HEARTBEAT, 1, 0.0, N, M, flags=FLAG_ARMED)
+    with pytest.raises(LmpcError, match="n must be"):
+        pack_state(1, 0.0, np.zeros(256), M)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.binary(max_size=300))
+def test_random_bytes_never_raise_and_are_always_rejected(data):
+    msg, reason = unpack(data, N, M)
+    assert msg is None and reason in REJECT_REASONS
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=200))
+def test_random_bytes_behind_a_valid_magic_and_version_are_rejected(tail):
+    """Gets the fuzzing past the first checks, into length, checksum and the payload."""
+    msg, reason = unpack(b"LMPC\x01" + tail, N, M)
+    assert msg is None and reason in REJECT_REASONS
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, len(GOOD) - 1), st.integers(1, 255))
+def test_any_single_byte_error_is_rejected(pos, xor):
+    """CRC32 detects every error burst up to 32 bits; the header checks catch the rest first."""
+    b = bytearray(GOOD)
+    b[pos] ^= xor
+    msg, reason = unpack(bytes(b), N, M)
+    assert msg is None and reason in REJECT_REASONS
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 2 ** 32 - 1), st.integers(0, 2 ** 32 - 1),
+       st.floats(-1e9, 1e9, allow_nan=False), st.integers(1, 20), st.integers(1, 20), st.data())
+def test_round_trip_any_fields(seq, ack, stamp, n, m, data):
+    x = np.array(data.draw(st.lists(st.floats(-1e12, 1e12, allow_nan=False), min_size=n, max_size=n)))
+    msg, reason = unpack(pack_state(seq, stamp, x, m, ack=ack), n, m)
+    assert reason == "" and (msg.seq, msg.ack, msg.stamp) == (seq, ack, stamp)
+    np.testing.assert_array_equal(msg.values, x)
+
+
+def test_sequence_filter_drops_duplicates_out_of_order_and_stale():
+    f = SequenceFilter(max_age_s=0.02)
+    # (seq, stamp, arrival): one-way delay 1 ms + unknown clock offset 100 s
+    events = [(1, 0.00, 100.001), (2, 0.01, 100.011), (2, 0.01, 100.011), (1, 0.00, 100.015),
+              (5, 0.04, 100.041), (3, 0.02, 100.042), (6, 0.05, 100.090), (7, 0.06, 100.062)]
+    got = [f.check(*e) for e in events]
+    assert got == ["", "", "duplicate", "out_of_order", "", "out_of_order", "stale", ""]
+    assert f.last_seq == 7 and f.missing == 2  # 3 and 4 were skipped (3 came later)
+    f.reset()
+    assert f.check(1, 0.0, 5.0) == ""
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(1, 60), max_size=80))
+def test_sequence_filter_accepts_a_strictly_increasing_subsequence(seqs):
+    f = SequenceFilter(max_age_s=1.0)
+    accepted, dropped = [], 0
+    for s in seqs:
+        if f.check(s, 0.0, 0.0) == "":
+            accepted.append(s)
+        else:
+            dropped += 1
+    assert all(a < b for a, b in zip(accepted, accepted[1:]))
+    assert len(accepted) + dropped == len(seqs)
+    assert accepted == sorted(set(accepted)) and (not seqs or accepted[0] == seqs[0])
+
+
+def test_parse_url():
+    assert link.parse_url("udp://127.0.0.1:9000") == ("127.0.0.1", 9000)
+    for bad in ("tcp://127.0.0.1:9000", "udp://127.0.0.1", "udp://:9000", "127.0.0.1:9000",
+                "udp://127.0.0.1:99999", "udp://127.0.0.1:9000/x"):
+        with pytest.raises(ConfigError, match="--plant"):
+            link.parse_url(bad)
+
+
+# ----------------------------------------------------------------------------- the sockets, in-process
+
+
+@contextlib.contextmanager
+def _udp():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((LOCAL, 0))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def _poll_until(vehicle: UdpVehicle, cond, timeout: float = 2.0):
+    """Poll until cond(state) holds for a received state; that state, or None after timeout."""
+    end = time.perf_counter() + timeout
+    while time.perf_counter() < end:
+        vehicle.wait(0.02)
+        s = vehicle.poll()
+        if s is not None and cond(s):
+            return s
+    return None
+
+
+def test_client_counts_garbage_foreign_and_reordered_datagrams():
+    with _udp() as fake, _udp() as stranger:
+        url = f"udp://{LOCAL}:{fake.getsockname()[1]}"
+        with UdpVehicle(url, N, M, 0.01) as v:
+            me = v.local_address
+            now = time.perf_counter()
+            for d in (_state(1, now), b"garbage", GOOD[:-1] + b"\x00", b"XMPC" + GOOD[4:],
+                      pack_state(2, now, np.zeros(4), M)):
+                fake.sendto(d, me)
+            stranger.sendto(_state(3, now), me)   # valid, but not from the vehicle
+            s = _poll_until(v, lambda s: True)
+            assert s is not None and s.seq == 1
+            fake.sendto(_state(1, now), me)         # duplicate
+            fake.sendto(_state(4, now + 0.01), me)
+            fake.sendto(_state(3, now), me)         # older than 4
+            s = _poll_until(v, lambda s: s.seq == 4)
+            time.sleep(0.05)
+            v.poll()
+            st_ = v.stats()
+            assert st_["received"] == {"state": 2}
+            assert st_["dropped"] == {"truncated": 1, "checksum": 1, "magic": 1, "dimension": 1,
+                                      "foreign": 1, "duplicate": 1, "out_of_order": 1}
+            assert v.peer_dims == (4, M) and st_["missing"] == 2
+            # what the client sends is valid protocol
+            v.send_heartbeat(np.zeros(N))
+            v.send_command(np.ones(M), armed=True)
+            got = []
+            for _ in range(2):
+                select.select([fake], [], [], 1.0)
+                got.append(unpack(fake.recv(4096), N, M)[0])
+            assert [g.type for g in got] == [MsgType.HEARTBEAT, MsgType.COMMAND]
+            assert got[1].armed and got[1].seq == got[0].seq + 1 and got[1].ack == 4
+
+
+@pytest.fixture(scope="module")
+def short(tmp_path_factory):
+    """A 2 s circle (0.5 s lead-in and lead-out): config path, config, plan."""
+    tmp = tmp_path_factory.mktemp("link")
+    path = write_config(tmp, CONFIGS / "circle.yaml",
+                        trajectory={"kind": "circle", "diameter": 0.2, "period": 2.0, "direction": "ccw",
+                                    "lead_in": 0.5, "lead_out": 0.5},
+                        safety={"state_timeout_periods": 20})
+    cfg = load_config(path)
+    return path, cfg, generate(cfg)
+
+
+@contextlib.contextmanager
+def _sitl_thread(cfg, **kw):
+    """sitl.serve in a thread of this process; yields (url, stats dict filled at exit)."""
+    stop, ready, out = threading.Event(), threading.Event(), {}
+
+    def run():
+        out.update(sitl.serve(cfg, 0, stop_event=stop, ready=lambda h, p: (out.update(port=p), ready.set()),
+                              **kw))
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    assert ready.wait(10), "sitl did not start"
+    try:
+        yield f"udp://{LOCAL}:{out['port']}", out
+    finally:
+        stop.set()
+        th.join(5)
+        assert not th.is_alive()
+
+
+def test_sitl_failsafe_then_disarm_when_commands_stop(short):
+    _, cfg, _ = short
+    with _sitl_thread(cfg, ideal=True, disarm_after_s=0.3) as (url, stats):
+        with UdpVehicle(url, N, M, 0.01) as v:
+            x0 = np.zeros(N)
+            x0[2] = 0.25
+            v.send_heartbeat(x0)
+            s = _poll_until(v, lambda s: s.ack > 0)
+            assert s is not None and not s.armed and abs(s.values[2] - 0.25) < 1e-12  # put in x_init
+            seen = set()
+            for _ in range(10):  # commands every period: armed, following them
+                v.send_command(np.zeros(M), armed=True)
+                time.sleep(0.01)
+                s = v.poll()
+                if s is not None:
+                    seen.add((s.armed, s.failsafe))
+            assert (True, False) in seen and (True, True) not in seen
+            assert _poll_until(v, lambda s: s.failsafe) is not None  # > 3 periods without commands
+            time.sleep(0.6)  # past disarm_after_s: the session ends and the stream stops
+            v.poll()
+            assert v.wait(0.1) is False
+    assert stats["session_ends"] == {"command timeout": 1}
+    assert stats["failsafe_events"] == 1 and stats["sessions"] == 1
+
+
+def test_sitl_counts_and_ignores_garbage_and_foreign_commands(short):
+    _, cfg, _ = short
+    with _sitl_thread(cfg, ideal=True) as (url, stats):
+        port = int(url.rsplit(":", 1)[1])
+        with UdpVehicle(url, N, M, 0.01) as v, _udp() as stranger:
+            v.send_heartbeat(np.zeros(N))
+            assert _poll_until(v, lambda s: s.ack > 0) is not None
+            for d in (b"", b"\x00" * 64, GOOD[:-1] + b"\x00", _poke(GOOD, 4, "<B", 7), GOOD):
+                stranger.sendto(d, (LOCAL, port))
+            stranger.sendto(pack_command(1, time.perf_counter(), np.ones(M), N, True), (LOCAL, port))
+            stranger.sendto(pack_command(1, time.perf_counter(), np.ones(4), N, True), (LOCAL, port))
+            time.sleep(0.1)
+            s = _poll_until(v, lambda s: True)
+            assert s is not None and not s.armed  # nothing armed it
+    assert stats["dropped"] == {"truncated": 1, "magic": 1, "checksum": 1, "version": 1,
+                                "unexpected_type": 1, "foreign": 1, "dimension": 1}
+    assert stats["received"] == {"heartbeat": 1} and stats["session_ends"] == {}
+
+
+def test_handshake_timeout_aborts_with_an_empty_log(short, tmp_path):
+    _, cfg, plan = short
+    with _udp() as silent:  # bound, never answers: no ICMP error either
+        url = f"udp://{LOCAL}:{silent.getsockname()[1]}"
+        t = time.perf_counter()
+        fl = realtime.fly_udp(plan, "0" * 64, cfg, FlyOptions(), url, handshake_timeout_s=0.3)
+        assert time.perf_counter() - t < 5
+    assert fl.status == "aborted" and fl.status_reason.startswith("no state from vehicle")
+    assert fl.t.size == 0 and fl.plant == url and fl.x_true is None
+    art.write_flight(tmp_path / "f.h5", fl, plan.model)
+    assert art.read_flight(tmp_path / "f.h5").status == "aborted"
+
+
+def test_a_vehicle_of_other_dimensions_is_named(short):
+    _, cfg, plan = short
+    quad = load_config(CONFIGS / "quadrotor.yaml")  # the SITL flies a model with n = 12, m = 4
+    with _sitl_thread(quad) as (url, stats):
+        fl = realtime.fly_udp(plan, "0" * 64, cfg, FlyOptions(), url, handshake_timeout_s=0.5)
+    assert fl.status == "aborted"
+    assert "the vehicle's model has n=12, m=4, the plan's n=12, m=9" in fl.status_reason
+    assert stats["dropped"].get("dimension", 0) >= 1
+
+
+def test_bad_url_is_a_config_error(short):
+    _, cfg, plan = short
+    with pytest.raises(ConfigError, match="udp://HOST:PORT"):
+        realtime.fly_udp(plan, "0" * 64, cfg, FlyOptions(), "udp:/nowhere")
+
+
+# ----------------------------------------------------------------------------- flights against a SITL process
+
+
+@contextlib.contextmanager
+def _sitl_process(config: Path, *args: str):
+    """``python -m lmpc_cli.sitl`` on a free port; yields (process, url, stats filled at exit)."""
+    p = subprocess.Popen([sys.executable, "-m", "lmpc_cli.sitl", "--config", str(config), "--port", "0",
+                          *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stats: dict = {}
+    try:
+        r, _, _ = select.select([p.stdout], [], [], 30)
+        line = p.stdout.readline() if r else ""
+        assert "listening on udp://" in line, f"sitl did not start: {line!r} {p.stderr.read() if p.poll() else ''}"
+        yield p, line.split()[-1], stats
+    finally:
+        if p.poll() is None:
+            p.terminate()
+        try:
+            out, err = p.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            out, err = p.communicate()
+        if p.returncode == 0:
+            stats.update(json.loads(out.strip().splitlines()[-1]))
+        stats["returncode"] = p.returncode
+
+
+_CANARY = """
+import sys, time
+T, n, late = 0.01, int(float(sys.argv[1]) / 0.01), 0
+t0 = time.perf_counter()
+for k in range(1, n + 1):
+    d = t0 + k * T
+    time.sleep(max(0.0, d - time.perf_counter()))
+    late += time.perf_counter() - d > T
+print(late / n, flush=True)
+"""
+
+
+@contextlib.contextmanager
+def _canary(duration: float):
+    """A bare 100 Hz sleep loop in its own process; yields a dict with 'late', the fraction of
+    its wake-ups more than a period late: what this machine does to a loop that does nothing."""
+    p = subprocess.Popen([sys.executable, "-c", _CANARY, str(duration)], stdout=subprocess.PIPE, text=True)
+    out: dict = {}
+    try:
+        yield out
+    finally:
+        try:
+            out["late"] = float(p.communicate(timeout=duration + 10)[0])
+        except (subprocess.TimeoutExpired, ValueError):
+            p.kill()
+            p.communicate()
+            out["late"] = 1.0
+
+
+def _garbage_sender(targets, stop: threading.Event) -> threading.Thread:
+    """Every 50 ms one malformed datagram to each target, from a socket of its own."""
+    kinds = [b"", b"noise" * 9, GOOD[:-1] + b"\x00", b"XMPC" + GOOD[4:], _poke(GOOD, 4, "<B", 9)]
+
+    def run():
+        with _udp() as s:
+            i = 0
+            while not stop.wait(0.05):
+                for t in targets:
+                    s.sendto(kinds[i % len(kinds)], t)
+                i += 1
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th
+
+
+def test_circle_through_the_link_tracks_like_the_in_process_flight(short, tmp_path):
+    """Same plan, same seed: the real-time flight over UDP against the SITL process tracks
+    within 1.5x (+ 1 mm) of fly.fly. The slack: the logged estimate carries the 0.3 mm
+    position noise, and the link adds up to a period of delay. Garbage datagrams sent to
+    both sides during the flight are counted and change nothing."""
+    path, cfg, plan = short
+    seed = 11
+    ref = tracking_errors(fly(plan, "0" * 64, cfg, FlyOptions(seed=seed)))["rms_ref_m"]
+    with _sitl_process(path, "--seed", str(seed)) as (proc, url, vstats):
+        port = int(url.rsplit(":", 1)[1])
+        with UdpVehicle(url, N, M, plan.Ts) as v:
+            stop = threading.Event()
+            th = _garbage_sender([v.local_address, (LOCAL, port)], stop)
+            try:
+                with _canary(plan.t.size * plan.Ts + 1.0) as canary:
+                    fl = realtime.fly_udp(plan, "a" * 64, cfg, FlyOptions(seed=seed), url, vehicle=v)
+            finally:
+                stop.set()
+                th.join(2)
+    assert fl.status == "completed", fl.status_reason
+    assert fl.t.size == plan.t.size and fl.plant == url and fl.x_true is None
+    rms = tracking_errors(fl)["rms_ref_m"]
+    assert rms <= 1.5 * ref + 1e-3, (rms, ref)
+    misses = float(np.mean(fl.deadline_miss))
+    assert misses <= 0.05 + 2 * canary["late"], (misses, canary["late"])
+    assert fl.extra["deadline_misses"] == int(np.sum(fl.deadline_miss))
+    ran = fl.solve_s > 0  # the others were skipped after a late wake-up, and count as misses
+    assert np.all(fl.step_s[ran] >= fl.solve_s[ran]) and np.all(fl.deadline_miss[~ran])
+    assert fl.extra["steps_skipped"] == int(np.sum(~ran))
+    # garbage: counted on both sides, by reason
+    dropped = json.loads(fl.extra["link_stats"])["dropped"]
+    kinds = ("truncated", "magic", "checksum", "version")
+    assert sum(dropped.get(r, 0) for r in kinds) >= 20, dropped
+    assert sum(vstats["dropped"].get(r, 0) for r in kinds) >= 20, vstats["dropped"]
+    assert vstats["returncode"] == 0 and vstats["stopped_by"] == "SIGTERM"
+    assert vstats["session_ends"] == {"disarmed by the controller": 1}
+    # the log carries the real-time figures
+    p = tmp_path / "flight.h5"
+    art.write_flight(p, fl, plan.model)
+    with h5py.File(p, "r") as f:
+        assert f.attrs["plant"] == url and "x_true" not in f
+        for k in ("deadline_misses", "jitter_max_s", "jitter_p99_s", "packets_received", "packets_dropped"):
+            assert k in f.attrs
+        assert f["timing/deadline_miss"].shape == (plan.t.size,)
+
+
+def test_five_percent_loss_still_completes_and_the_log_counts_it(short, tmp_path):
+    path, cfg, plan = short
+    args = ("--seed", "5", "--loss", "0.05", "--delay", "0.002", "--jitter", "0.001")
+    with _sitl_process(path, *args) as (proc, url, vstats):
+        fl = realtime.fly_udp(plan, "b" * 64, cfg, FlyOptions(seed=5), url)
+    assert fl.status == "completed", fl.status_reason
+    lost, got = fl.extra["packets_missing"], fl.extra["packets_received"]
+    assert 0.01 <= lost / (lost + got) <= 0.12, (lost, got)
+    assert lost <= vstats["states_lost_injected"]  # every gap the controller saw was a loss
+    assert fl.extra["states_predicted"] >= 1
+    art.write_flight(tmp_path / "lossy.h5", fl, plan.model)
+    with h5py.File(tmp_path / "lossy.h5", "r") as f:
+        assert f.attrs["packets_missing"] == lost
+
+
+def test_killing_the_vehicle_aborts_within_half_a_second_with_a_log(short, tmp_path):
+    """With the test configs' state timeout of 20 periods (0.2 s); see the module docstring."""
+    path, cfg, plan = short
+    killed = {}
+    with _sitl_process(path, "--seed", "2") as (proc, url, _):
+        def progress(done, total):
+            if done >= 100 and not killed:
+                proc.kill()
+                killed["t"] = time.perf_counter()
+
+        fl = realtime.fly_udp(plan, "c" * 64, cfg, FlyOptions(seed=2), url, progress=progress)
+        latency = time.perf_counter() - killed["t"]
+    assert fl.status == "aborted" and "no fresh state" in fl.status_reason, fl.status_reason
+    assert latency < 0.5, latency
+    assert 100 <= fl.t.size < plan.t.size
+    p = tmp_path / "aborted.h5"
+    art.write_flight(p, fl, plan.model)
+    back = art.read_flight(p)
+    assert back.status == "aborted" and back.t.size == fl.t.size and np.all(np.isfinite(back.x))
