@@ -317,8 +317,12 @@ class DMPC:
                 X[1:] == X[:N] @ self.Ad.T + U @ self.Bd.T + self._cW,
                 U >= np.tile(self.u_min, (N, 1)), U <= np.tile(self.u_max, (N, 1))]
         self._cprob = cp.Problem(cp.Minimize(cost), cons)
+        if not self._cprob.is_dpp():  # pragma: no cover - the construction above is DPP
+            raise RunTimeFailure("dmpc: the parametrized problem is not DPP")
         self._cU = U
-        self._cvx_first = True
+        # compile the parametrized problem now (about a second at N = 125), not in the first step
+        self._solve_cvxpy(self.x_ref[0], *self.window(0))
+        self._cprob._solver_cache = {}
 
     def _solve_cvxpy(self, x0, Xr, Ur, W) -> StepResult:
         import cvxpy as cp
@@ -388,7 +392,7 @@ class DMPC:
             yb = y[nx:].reshape(N, m)
             ys = np.concatenate([ye[1:].ravel(), ye[-1], yb[1:].ravel(), yb[-1]])
             self._solver.warm_start(x=zs, y=ys)
-        r = self._solver.solve()
+        r = self._solver.solve(raise_error=False)
         info = r.info
         status_val = int(info.status_val)
         it, t = int(info.iter), float(info.solve_time)
@@ -428,6 +432,13 @@ def make_controller(name: str, plan: Plan, cfg, **opts: Any):
     if name == "lqr":
         return LQR(plan, c.Q, c.R, **opts)
     raise ConfigError(f"controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+
+
+def make_baseline(name: str, plan: Plan, cfg, **opts: Any):
+    """A baseline (``dmpc``, ``dmpc-osqp`` or ``lqr``) for ``plan``: what :func:`lmpc_cli.fly.make_controller` calls."""
+    if name not in ("dmpc", "dmpc-osqp", "lqr"):
+        raise ConfigError(f"controller: expected a baseline (dmpc, dmpc-osqp, lqr), got {name!r}")
+    return make_controller(name, plan, cfg, **opts)
 
 
 def decision_variables(controller: Any) -> dict:

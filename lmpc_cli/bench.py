@@ -127,7 +127,7 @@ def _draw_states(rng: np.random.Generator, k: int, qp, feasible: Callable) -> li
 def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
               Q: np.ndarray | None = None, R: np.ndarray | None = None, n_closed: int = 100,
               duration: float = 2.0, n_cold: int = 1000,
-              solvers: Sequence[str] = ("gfdg", "cvxpy", "daqp"), seed: int = 0,
+              solvers: Sequence[str] = ("gfdg", "gfdg_plain", "cvxpy", "daqp"), seed: int = 0,
               progress: Callable[[int, int], None] | None = None, Ts: float = 0.01,
               cvxpy_every: int = 10, cvxpy_cold: int = 200, tol: float = 1e-6,
               warm_modes: int = 20) -> dict[str, Any]:
@@ -140,8 +140,8 @@ def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
     Q, R : weights of (28) (default: Section VI-C; R must match the model's m)
     n_closed : number of closed-loop runs, each ``duration`` s at 1/Ts Hz
     n_cold : number of cold solves
-    solvers : names among ``gfdg``, ``cvxpy``, ``daqp``; daqp is skipped with
-        a note when not installed
+    solvers : names among ``gfdg``, ``gfdg_plain`` (GFDG without its active-set
+        finish), ``cvxpy``, ``daqp``; daqp is skipped with a note when not installed
     seed : seed of the random initial states
     progress : optional ``callable(done, total)``
     Ts : sampling time, s
@@ -164,7 +164,7 @@ def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
     Q = Q_PAPER if Q is None else np.asarray(Q, dtype=float)
     R = R_PAPER if R is None else np.asarray(R, dtype=float)
     for nm in solvers:
-        if nm not in SOLVERS:
+        if nm not in SOLVERS + ("gfdg_plain",):
             raise ConfigError(f"bench: unknown solver {nm!r}; choose among {', '.join(SOLVERS)}")
     b = problem.make_basis(s, lam)
     qp = problem.build(model, b, Q, R)
@@ -172,6 +172,9 @@ def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
     sol: dict[str, Any] = {}
     for nm in solvers:
         try:
+            if nm == "gfdg_plain":  # GFDG alone: momentum and adaptive restart, no active-set finish
+                sol[nm] = make_solver("gfdg", qp, tol=tol, max_active_set=0, max_iter=50000)
+                continue
             sol[nm] = make_solver(nm, qp, tol=tol)
         except ConfigError as exc:
             if nm == "gfdg":

@@ -29,8 +29,6 @@ Box violations reported (inputs are deviations from hover, box
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import inspect
 import json
 import shutil
 import sys
@@ -45,7 +43,7 @@ from . import artifacts as art
 from . import basis
 from .baselines import CONTROLLERS, decision_variables, make_controller
 from .config import ExperimentConfig, load_config
-from .errors import ConfigError, LmpcError, RunTimeFailure
+from .errors import ConfigError, LmpcError
 
 Progress = Callable[[int, int], None] | None
 
@@ -101,97 +99,11 @@ class Recorded:
 
 def fly_controller(plan: art.Plan, plan_sha256: str, cfg: ExperimentConfig, opts, controller: Any,
                    progress: Progress = None, plant: Any = None) -> art.Flight:
-    """Fly ``plan`` with ``controller`` (Tracker interface) and return the flight log.
+    """Fly ``plan`` with ``controller`` (Tracker interface): reset it, then :func:`lmpc_cli.fly.fly`."""
+    from .fly import fly
 
-    Uses ``lmpc_cli.fly.fly(..., controller=...)`` when fly.py accepts a
-    controller object; until then, :func:`_fly_loop`, a copy of its loop.
-    """
-    from . import fly as fly_mod
-
-    if "controller" in inspect.signature(fly_mod.fly).parameters:
-        return fly_mod.fly(plan, plan_sha256, cfg, opts, progress=progress, plant=plant, controller=controller)
-    return _fly_loop(plan, plan_sha256, cfg, opts, controller, progress=progress, plant=plant)
-
-
-def _fly_loop(plan: art.Plan, plan_sha256: str, cfg: ExperimentConfig, opts, tracker: Any,
-              progress: Progress = None, plant: Any = None) -> art.Flight:
-    """The closed loop of :func:`lmpc_cli.fly.fly` with a given controller object.
-
-    A copy of fly.fly's loop (same records, same abort rules) that takes the
-    controller instead of building the Tracker; to be removed once fly.fly
-    accepts ``controller=``.
-    """
-    from .fly import make_plant
-
-    tracker.reset()
-    plant = plant if plant is not None else make_plant(cfg, plan, opts)
-    name = getattr(tracker, "name", opts.controller)
-    solver = getattr(tracker, "solver_name", None) or opts.solver or cfg.controller.solver
-    K, n, m, Ts = plan.t.size, plan.model.n, plan.model.m, plan.Ts
-    X = np.full((K, n), np.nan)
-    Xt = np.full((K, n), np.nan)
-    U = np.full((K, m), np.nan)
-    solve_s = np.zeros(K)
-    step_s = np.zeros(K)
-    iters = np.zeros(K, dtype=np.int64)
-    conv = np.zeros(K, dtype=bool)
-    status, reason = "completed", ""
-    safety = cfg.safety
-    names = plan.model.state_names
-    pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
-    tilt = [names.index(c) for c in ("roll", "pitch")] if {"roll", "pitch"} <= set(names) else []
-    plant.reset(plan.x[0])
-    wall0 = time.perf_counter()
-    consecutive = 0
-    k_done = 0
-    perf = time.perf_counter
-    try:
-        for k in range(K):
-            t0 = perf()
-            x0 = plant.measure()
-            if not np.all(np.isfinite(x0)):
-                status, reason = "aborted", f"non-finite state estimate at t = {k * Ts:.2f} s"
-                break
-            ts = perf()
-            res = tracker.step(k, x0)
-            solve_s[k] = perf() - ts
-            u = res.u0
-            step_s[k] = perf() - t0
-            X[k], U[k], iters[k], conv[k] = x0, u, res.iterations, res.converged
-            Xt[k] = plant.true_state
-            k_done = k + 1
-            consecutive = 0 if res.converged else consecutive + 1
-            if consecutive >= safety.max_nonconverged:
-                status, reason = "aborted", (f"solver did not converge for {consecutive} consecutive steps "
-                                             f"(t = {k * Ts:.2f} s)")
-                break
-            if pos and (np.any(x0[pos] < safety.box_min) or np.any(x0[pos] > safety.box_max)):
-                status, reason = "aborted", f"position left the safety box at t = {k * Ts:.2f} s"
-                break
-            if tilt and np.any(np.abs(x0[tilt]) > safety.max_tilt):
-                status, reason = "aborted", f"tilt exceeded {safety.max_tilt:g} rad at t = {k * Ts:.2f} s"
-                break
-            try:
-                plant.step(u, Ts)
-            except RunTimeFailure as exc:
-                status, reason = "aborted", f"plant failure at t = {k * Ts:.2f} s: {exc}"
-                break
-            if progress is not None:
-                progress(k + 1, K)
-    except KeyboardInterrupt:
-        status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
-    wall = time.perf_counter() - wall0
-    sl = slice(0, k_done)
-    is_sim = not str(getattr(plant, "name", "sim")).startswith("udp")
-    return art.Flight(
-        plan_sha256=plan_sha256, plant=getattr(plant, "name", opts.plant), controller=name,
-        solver=solver, seed=opts.seed, trial=opts.trial, status=status, status_reason=reason,
-        t=plan.t[sl].copy(), x=X[sl], u=U[sl], x_ref=np.asarray(tracker.x_ref)[sl].copy(),
-        u_ref=np.asarray(tracker.u_ref)[sl].copy(), x_true=Xt[sl] if is_sim else None, solve_s=solve_s[sl],
-        iterations=iters[sl], step_s=step_s[sl], deadline_miss=np.zeros(k_done, dtype=bool),
-        converged=conv[sl], config_yaml=cfg.to_yaml(), model=plan.model,
-        extra={"ideal": bool(opts.ideal), "wall_time_s": wall,
-               "realtime_factor": (k_done * Ts) / wall if wall > 0 else float("inf")})
+    controller.reset()
+    return fly(plan, plan_sha256, cfg, opts, progress=progress, plant=plant, controller=controller)
 
 
 # ----------------------------------------------------------------------------- box checks
@@ -380,7 +292,7 @@ def _trial_loop(name: str, config_path: Path, cfg: ExperimentConfig, out: Path, 
 def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
                 controllers: Sequence[str] = ("pmpc", "dmpc", "lqr"), progress: Progress = None,
                 plant: str = "sim", controller_options: dict | None = None,
-                log: Callable[[str], None] | None = None, plot: bool = True) -> dict:
+                log: Callable[[str], None] | None = None, plot: bool = True, merge: bool = True) -> dict:
     """Fly a config's task with each controller, without and with learning; tabulate.
 
     Parameters
@@ -394,6 +306,8 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
     controller_options : optional {name: kwargs} for :func:`lmpc_cli.baselines.make_controller`
     log : optional callable(str) for one line per flight
     plot : write ``compare_xy.png`` with :func:`lmpc_cli.plots.plot_compare`
+    merge : keep the other controllers of an existing ``compare.json`` in ``out_dir`` made
+        with the same config file, trials and plant (so long runs can be split by controller)
 
     Returns
     -------
@@ -429,6 +343,9 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
         done += 1
         if progress is not None:
             progress(done, total)
+    old = _previous(out / "compare.json", config_path, trials, plant) if merge else {}
+    merged = {**{k: v for k, v in old.items() if k not in results}, **results}
+    results = dict(sorted(merged.items(), key=lambda kv: CONTROLLERS.index(kv[0])))
     summary: dict[str, Any] = {"config": str(config_path), "trials": trials, "plant": plant,
                                "trajectory": cfg.resolved["trajectory"], "seed": cfg.seed,
                                "Ts": cfg.controller.Ts, "controllers": results}
@@ -448,6 +365,20 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
     _atomic_text(out / "compare.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
     _atomic_text(out / "compare.md", compare_markdown(summary))
     return summary
+
+
+def _previous(path: Path, config_path: Path, trials: int, plant: str) -> dict:
+    """The controllers of an earlier compare.json of the same config, trials and plant."""
+    if not path.exists():
+        return {}
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    if old.get("config") != str(config_path) or old.get("trials") != trials or old.get("plant") != plant:
+        return {}
+    return {k: v for k, v in old.get("controllers", {}).items()
+            if all(Path(p).exists() for p in v.get("flights", {}).values())}
 
 
 def _ratios(results: dict, trials: int) -> dict:

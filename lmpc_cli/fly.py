@@ -125,8 +125,8 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
     perf = time.perf_counter
     try:
         for k in range(K):
-            t0 = perf()
             x0 = plant.measure()
+            t0 = perf()  # the step runs from the estimate's arrival to the command's departure
             if not np.all(np.isfinite(x0)):
                 status, reason = "aborted", f"non-finite state estimate at t = {k * Ts:.2f} s"
                 break

@@ -16,8 +16,8 @@ protocol of ``docs/protocol.md`` and paced by the monotonic clock
    :math:`\hat x \leftarrow A_d \hat x + B_d u_{k-1}` (zero-order hold);
    check safety; solve (28)/(41) with the :class:`~lmpc_cli.track.Tracker`;
    send the command.
-3. *Timing.* Per step: ``solve_s``, ``step_s`` (tick wake-up, when the state
-   is read, to command sent), and ``deadline_miss`` (the command went out
+3. *Timing.* Per step: ``solve_s``, ``step_s`` (from the estimate in hand,
+   after the drain, to the command sent, as :func:`lmpc_cli.fly.fly`), and ``deadline_miss`` (the command went out
    more than a period after the step's deadline: the step overran its
    period, or the loop woke a period or more late). A loop that wakes that
    late skips to the step due now, as a real-time loop must: the skipped
@@ -208,6 +208,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                     deadline = t_first + k * Ts
                 late[k], ran[k] = lateness, True
                 st = vehicle.poll()
+                t_in = perf()  # the estimate is in hand
                 t_k = k * Ts
                 if st is not None:
                     x_est, fresh[k] = st.values.copy(), True
@@ -240,11 +241,11 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                 elif tilt and np.any(np.abs(x_est[tilt]) > safety.max_tilt):
                     status, reason = "aborted", f"tilt exceeded {safety.max_tilt:g} rad at t = {t_k:.2f} s"
                 if status != "completed":
-                    step_s[k] = perf() - wake
+                    step_s[k] = perf() - t_in
                     break
                 vehicle.send_command(u, armed=True)
                 t_out = perf()
-                step_s[k] = t_out - wake
+                step_s[k] = t_out - t_in
                 miss[k] = t_out - deadline > Ts
                 u_prev = u
                 k += 1

@@ -107,7 +107,8 @@ def make_vehicle(cfg: ExperimentConfig, seed: int = 0, ideal: bool = False):
         from . import vehicle
         from .plants import sim
 
-        params, _ = vehicle.params_from_mapping(cfg.resolved["model"], base_dir=cfg.base_dir)
+        section = {k: v for k, v in cfg.resolved["model"].items() if k != "G"}  # G: the model's, not the vehicle's
+        params, _ = vehicle.params_from_mapping(section, base_dir=cfg.base_dir)
         sim_cfg = sim.SimConfig.ideal() if ideal else sim.sim_config_from_mapping(cfg.simulation)[0]
         return sim.Simulator(params, sim_cfg, seed=seed)
     sec = cfg.simulation or {}

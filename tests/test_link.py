@@ -7,10 +7,13 @@ lead-in and lead-out) through the link against ``python -m lmpc_cli.sitl``
 in a separate process. Every socket is on 127.0.0.1; every wait is bounded.
 
 Timing on the shared 2-core test machine is noisy: any process, even under
-SCHED_FIFO, is sometimes descheduled for tens of ms. So deadline misses are
+SCHED_FIFO, is sometimes descheduled for 50-100 ms. So deadline misses are
 judged against a canary process running a bare 100 Hz sleep loop during the
-same flight, and flights that must complete use a state timeout of 20
-periods instead of the default 3 (which the vehicle-kill test exercises).
+same flight, and the flights give both sides 20 periods (0.2 s) of tolerance
+instead of the default 3: the controller's state timeout and the vehicle's
+command failsafe. (With the default failsafe, 50 ms of controller silence
+puts the disturbed vehicle on its hover trim, an upset that costs several
+times the tracking error: a property of the vehicle, not of the link.)
 """
 
 from __future__ import annotations
@@ -47,6 +50,8 @@ from tests.conftest import CONFIGS, write_config
 
 LOCAL = "127.0.0.1"
 N, M = 12, 9
+#: the vehicle's command failsafe, as tolerant as the test configs' state timeout (module docstring)
+TOLERANT = ("--failsafe-periods", "20")
 
 
 def _reseal(data: bytes) -> bytes:
@@ -454,7 +459,7 @@ def test_circle_through_the_link_tracks_like_the_in_process_flight(short, tmp_pa
     path, cfg, plan = short
     seed = 11
     ref = tracking_errors(fly(plan, "0" * 64, cfg, FlyOptions(seed=seed)))["rms_ref_m"]
-    with _sitl_process(path, "--seed", str(seed)) as (proc, url, vstats):
+    with _sitl_process(path, "--seed", str(seed), *TOLERANT) as (proc, url, vstats):
         port = int(url.rsplit(":", 1)[1])
         with UdpVehicle(url, N, M, plan.Ts) as v:
             stop = threading.Event()
@@ -468,7 +473,7 @@ def test_circle_through_the_link_tracks_like_the_in_process_flight(short, tmp_pa
     assert fl.status == "completed", fl.status_reason
     assert fl.t.size == plan.t.size and fl.plant == url and fl.x_true is None
     rms = tracking_errors(fl)["rms_ref_m"]
-    assert rms <= 1.5 * ref + 1e-3, (rms, ref)
+    assert rms <= 1.5 * ref + 1e-3, (rms, ref, {k: v for k, v in fl.extra.items() if k != "link_stats"}, vstats)
     misses = float(np.mean(fl.deadline_miss))
     assert misses <= 0.05 + 2 * canary["late"], (misses, canary["late"])
     assert fl.extra["deadline_misses"] == int(np.sum(fl.deadline_miss))
@@ -494,13 +499,16 @@ def test_circle_through_the_link_tracks_like_the_in_process_flight(short, tmp_pa
 
 def test_five_percent_loss_still_completes_and_the_log_counts_it(short, tmp_path):
     path, cfg, plan = short
-    args = ("--seed", "5", "--loss", "0.05", "--delay", "0.002", "--jitter", "0.001")
+    args = ("--seed", "5", "--loss", "0.05", "--delay", "0.002", "--jitter", "0.001", *TOLERANT)
     with _sitl_process(path, *args) as (proc, url, vstats):
         fl = realtime.fly_udp(plan, "b" * 64, cfg, FlyOptions(seed=5), url)
     assert fl.status == "completed", fl.status_reason
     lost, got = fl.extra["packets_missing"], fl.extra["packets_received"]
     assert 0.01 <= lost / (lost + got) <= 0.12, (lost, got)
-    assert lost <= vstats["states_lost_injected"]  # every gap the controller saw was a loss
+    # every gap the controller saw was an injected loss, or a pair reordered by the jitter
+    # (after a stall the SITL may tick twice within a millisecond)
+    reordered = json.loads(fl.extra["link_stats"])["dropped"].get("out_of_order", 0)
+    assert lost <= vstats["states_lost_injected"] + reordered
     assert fl.extra["states_predicted"] >= 1
     art.write_flight(tmp_path / "lossy.h5", fl, plan.model)
     with h5py.File(tmp_path / "lossy.h5", "r") as f:
