@@ -22,7 +22,7 @@ def quad_config() -> Path:
 
 
 def write_config(tmp_path: Path, base: Path, **sections) -> Path:
-    """A copy of ``base`` with sections replaced/merged, written into tmp_path.
+    """A copy of ``base`` with sections merged (``trajectory`` replaced whole), written into tmp_path.
 
     Relative paths of the base config are made absolute so the copy works
     from tmp_path.
@@ -34,7 +34,7 @@ def write_config(tmp_path: Path, base: Path, **sections) -> Path:
     if traj.get("kind") == "file" and not Path(traj["path"]).is_absolute():
         traj["path"] = str((base.parent / traj["path"]).resolve())
     for key, value in sections.items():
-        if isinstance(value, dict) and isinstance(cfg.get(key), dict):
+        if key != "trajectory" and isinstance(value, dict) and isinstance(cfg.get(key), dict):
             cfg[key] = {**cfg[key], **value}
         else:
             cfg[key] = value

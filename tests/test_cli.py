@@ -148,3 +148,17 @@ def test_plan_for_another_model_is_refused(tmp_path, circle_config, quad_config)
     assert r.exit_code == 0, r.output
     fl = art.read_flight(tmp_path / "f.h5")
     assert fl.u.shape[1] == 4 and fl.status == "completed"
+
+
+def test_bench_json_structure():
+    """`lmpc bench --json`: scenario -> solver -> {median_s, p99_s, n}; no timing is asserted."""
+    import json
+
+    r = run("bench", "--quick", "--json")
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    for scenario in ("closed_loop", "cold"):
+        for solver in ("gfdg", "cvxpy"):
+            entry = d[scenario][solver]
+            assert entry["n"] > 0 and entry["median_s"] > 0 and entry["p99_s"] >= entry["median_s"]
+    assert d["accuracy"]["closed_loop_max_rel_cost_diff_vs_cvxpy"] <= 1e-5

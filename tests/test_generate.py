@@ -109,8 +109,8 @@ def test_replanning_with_a_disturbance_satisfies_eq40(tmp_path, circle_config):
     K, nv, s = base.t.size, cfg.model.nv, cfg.basis.s
     t = base.t
     v = np.zeros((K, nv))
-    v[:, 7] = 0.3 * np.sin(2 * np.pi * t / 2.0)  # a pitch-rate-like disturbance
-    v[:, 3] = 0.05
+    v[:, nv - 1] = 0.3 * np.sin(2 * np.pi * t / 2.0)  # a rate-equation (torque) disturbance
+    v[:, 0] = 0.05  # a constant force along x
     eta_v = fit_disturbance(v, cfg.controller.Ts, cfg.learning.T_v, cfg.learning.r, s, cfg.basis.lam)
     lr = art.Learned(1, cfg.learning.T_v, cfg.learning.r, "0" * 64, cfg.model.G, v, np.zeros((K, nv, nv)),
                      eta_v, s, cfg.basis.lam, cfg.controller.Ts, cfg.model.fingerprint(), cfg.to_yaml())
@@ -157,3 +157,16 @@ def test_plan_round_trip(tmp_path, circle_plan):
     np.testing.assert_array_equal(np.isnan(back.desired_x), np.isnan(circle_plan.desired_x))
     assert back.model.fingerprint() == circle_plan.model.fingerprint()
     assert back.stats["rms_xy_task_m"] == circle_plan.stats["rms_xy_task_m"]
+
+
+@pytest.mark.parametrize("traj", [
+    {"kind": "figure8", "size": 0.2, "period": 4.0},
+    {"kind": "pulse", "amplitude": 0.1, "duration": 2.0, "axis": "x"},
+    {"kind": "step", "dx": 0.05, "dy": 0.0, "dz": 0.02, "hold": 2.0},
+])
+def test_other_built_in_shapes(tmp_path, circle_config, traj):
+    plan = generate(load_config(write_config(tmp_path, circle_config, trajectory={**traj, "lead_in": 0.5,
+                                                                                   "lead_out": 1.0})))
+    _check_residuals(plan)
+    if traj["kind"] != "step":  # a step cannot be followed exactly; smooth shapes can
+        assert plan.stats["rms_xy_task_m"] <= 2e-3
