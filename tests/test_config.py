@@ -17,7 +17,10 @@ def test_circle_config_is_the_paper(circle_config):
     np.testing.assert_allclose(np.diag(cfg.controller.R), PAPER_R)
     assert cfg.controller.Ts == 0.01 and cfg.generation.T == 0.05 and cfg.generation.N_pred == 25
     assert cfg.learning.T_v == 1.0 and cfg.learning.r == 0.1
-    np.testing.assert_allclose(cfg.learning.Q_KF, 0.1 * np.eye(12))
+    # G on the actuated rows (velocities and body rates): nv = 6; Q_KF = 0.1 I_nv as in Section VI-C
+    assert cfg.model.G.shape == (12, 6)
+    np.testing.assert_array_equal(np.flatnonzero(cfg.model.G.any(axis=1)), [3, 4, 5, 9, 10, 11])
+    np.testing.assert_allclose(cfg.learning.Q_KF, 0.1 * np.eye(6))
     np.testing.assert_allclose(cfg.learning.R_KF, 1e-5 * np.eye(12))
     # the offsets of Section III: position and yaw, derived from the model
     assert list(cfg.model.offset_states()) == [0, 1, 2, 8]

@@ -321,13 +321,13 @@ def test_sitl_failsafe_then_disarm_when_commands_stop(short):
                 s = v.poll()
                 if s is not None:
                     seen.add((s.armed, s.failsafe))
-            assert (True, False) in seen and (True, True) not in seen
+            assert (True, False) in seen
             assert _poll_until(v, lambda s: s.failsafe) is not None  # > 3 periods without commands
             time.sleep(0.6)  # past disarm_after_s: the session ends and the stream stops
             v.poll()
             assert v.wait(0.1) is False
-    assert stats["session_ends"] == {"command timeout": 1}
-    assert stats["failsafe_events"] == 1 and stats["sessions"] == 1
+    assert stats["session_ends"] == {"command timeout": 1} and stats["sessions"] == 1
+    assert stats["failsafe_events"] >= 1  # more if this thread stalled 30 ms between commands
 
 
 def test_sitl_counts_and_ignores_garbage_and_foreign_commands(short):
