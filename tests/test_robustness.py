@@ -123,3 +123,66 @@ def test_directory_and_unreadable_inputs(tmp_path):
     r = runner.invoke(app, ["generate", str(tmp_path), "-o", str(tmp_path / "o.h5")])
     _clean(r)
     assert r.exit_code == 2
+
+
+@pytest.fixture(scope="module")
+def long_plan(tmp_path_factory):
+    """A plan long enough (61 s, a few seconds to fly) to interrupt a flight of it in the middle."""
+    import subprocess
+    import sys
+
+    from tests.conftest import CONFIGS, write_config
+
+    tmp = tmp_path_factory.mktemp("long")
+    cfg = write_config(tmp, CONFIGS / "circle.yaml", trajectory={"kind": "circle", "period": 60.0,
+                                                                "lead_in": 0.5, "lead_out": 0.5})
+    plan = tmp / "plan.h5"
+    subprocess.run([sys.executable, "-m", "lmpc_cli.cli", "generate", str(cfg), "-o", str(plan), "-q"],
+                   check=True, capture_output=True, timeout=300)
+    return plan
+
+
+def _start_fly(plan, out):
+    """Start `lmpc fly` and return once its flight loop is running (the progress bar's label)."""
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "lmpc_cli.cli", "fly", str(plan), "-o", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = ""
+    while "fly" not in seen:
+        chunk = proc.stderr.read(1)
+        if not chunk:
+            break
+        seen += chunk
+    time.sleep(0.3)
+    return proc
+
+
+def test_ctrl_c_during_a_flight_writes_an_aborted_log(tmp_path, long_plan):
+    import signal
+
+    from lmpc_cli import artifacts as art
+
+    out = tmp_path / "flight.h5"
+    proc = _start_fly(long_plan, out)
+    assert proc.poll() is None, "the flight ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    assert "Traceback" not in err and "aborted" in err
+    fl = art.read_flight(out)
+    assert fl.status == "aborted" and "interrupted" in fl.status_reason and 0 < fl.t.size < 6100
+
+
+def test_killed_flight_leaves_no_partial_file_and_keeps_the_old_one(tmp_path, long_plan):
+    import signal
+
+    out = tmp_path / "flight.h5"
+    out.write_bytes(b"previous flight")
+    proc = _start_fly(long_plan, out)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert out.read_bytes() == b"previous flight"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".flight")) == []
