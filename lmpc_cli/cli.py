@@ -129,8 +129,10 @@ def generate(
 def fly(
     plan: Annotated[Path, typer.Argument(help="Plan file (lmpc.plan).")],
     out: Annotated[Path, typer.Option("-o", "--out", help="Flight log to write (lmpc.flight, HDF5).")],
-    plant: Annotated[str, typer.Option(help="'sim' (simulated vehicle) or 'linear' (the model itself).")] = "sim",
-    controller: Annotated[str, typer.Option(help="'pmpc', the parametrized MPC (28)/(41).")] = "pmpc",
+    plant: Annotated[str, typer.Option(help="'sim' (simulated vehicle), 'linear' (the model itself) or "
+                                            "udp://HOST:PORT (a vehicle on the network link, docs/protocol.md).")] = "sim",
+    controller: Annotated[str, typer.Option(help="'pmpc' (the parametrized MPC (28)/(41)), or the baselines "
+                                                 "'dmpc' (discrete finite-horizon MPC) and 'lqr' (clipped LQR).")] = "pmpc",
     solver: Annotated[Optional[str], typer.Option(help="'gfdg', 'cvxpy' or 'daqp' (default: config).")] = None,
     seed: Annotated[Optional[int], typer.Option(min=0, help="Seed of the noise (default: 1000 seed + trial).")] = None,
     trial: Annotated[int, typer.Option(min=1, help="Trial number recorded in the log.")] = 1,
@@ -185,7 +187,7 @@ def plot(
     plan: Annotated[Optional[Path], typer.Option(help="The plan of a flight (for the desired path).")] = None,
     pdf: Annotated[bool, typer.Option(help="Also write PDF files.")] = False,
 ) -> None:
-    """Draw a plan (Fig. 2 analogue, xy path, inputs) or a flight (paths, states, inputs, timing)."""
+    """Draw a plan (Figure 2 analogue, xy path, inputs) or a flight (paths, states, inputs, timing)."""
     from . import artifacts as art
     from . import plots
 
@@ -218,7 +220,7 @@ def report(
     run_dir: Annotated[Path, typer.Argument(help="Trial-loop folder with trial_K/ subfolders.")],
     pdf: Annotated[bool, typer.Option(help="Also write PDF files.")] = False,
 ) -> None:
-    """Summarize a trial loop: summary.json, summary.md, Fig. 4 analogue and error per trial."""
+    """Summarize a trial loop: summary.json, summary.md, Figure 4 analogue and error per trial."""
     from .stages import run_report
 
     summary = _run(lambda: run_report(run_dir, pdf=pdf))
@@ -240,17 +242,69 @@ def info(artifact: Annotated[Path, typer.Argument(help="Any lmpc artifact.")]) -
 def bench(
     json_out: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
     quick: Annotated[bool, typer.Option(help="A smaller run (for smoke tests).")] = False,
+    scaling: Annotated[bool, typer.Option(help="GFDG time as s grows (3-10) and dmpc time as its horizon "
+                                                "grows, with the fitted growth rates.")] = False,
     seed: Annotated[int, typer.Option(min=0)] = 0,
     quiet: Quiet = False,
 ) -> None:
     """Time GFDG against the reference solvers (closed-loop regulation and cold solves)."""
+    bar = _Bar("bench", quiet or json_out)
+    if scaling:
+        from .scaling import format_scaling, scaling_bench
+
+        res = _run(lambda: scaling_bench(seed=seed, progress=bar))
+        bar.close()
+        typer.echo(json.dumps(res, indent=2, default=float) if json_out else format_scaling(res))
+        return
     from .bench import format_bench, run_bench
 
-    bar = _Bar("bench", quiet or json_out)
     kw = dict(n_closed=10, duration=1.0, n_cold=100) if quick else {}
     res = _run(lambda: run_bench(seed=seed, progress=bar, **kw))
     bar.close()
     typer.echo(json.dumps(res, indent=2, default=float) if json_out else format_bench(res))
+
+
+@app.command()
+def sitl(
+    port: Annotated[int, typer.Option(min=1, max=65535, help="UDP port to listen on.")],
+    config: Annotated[Path, typer.Option(help="Config naming the vehicle and simulation.")],
+    host: Annotated[str, typer.Option(help="Address to bind.")] = "127.0.0.1",
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the noise and the link impairments.")] = 0,
+    loss: Annotated[float, typer.Option(min=0.0, max=1.0, help="Fraction of datagrams dropped.")] = 0.0,
+    delay: Annotated[float, typer.Option(min=0.0, help="Added one-way delay, s.")] = 0.0,
+    jitter: Annotated[float, typer.Option(min=0.0, help="Std of the added delay, s.")] = 0.0,
+    duration: Annotated[Optional[float], typer.Option(min=0.0, help="Stop after this many s.")] = None,
+    ideal: Annotated[bool, typer.Option(help="No repeatable disturbance and no noise.")] = False,
+) -> None:
+    """Run the simulated vehicle as a separate real-time process speaking the UDP protocol."""
+    from .config import load_config
+    from .sitl import serve
+
+    def go():
+        cfg = load_config(config)
+        typer.echo(f"sitl: vehicle {cfg.model.name} on udp://{host}:{port} (Ctrl-C to stop)", err=True)
+        return serve(cfg, port, host=host, seed=seed, loss=loss, delay=delay, jitter=jitter,
+                     duration=duration, ideal=ideal)
+
+    stats = _run(go)
+    typer.echo(json.dumps(stats, indent=2, default=str))
+
+
+@app.command()
+def compare(
+    config: Annotated[Path, typer.Argument(help="Experiment config (YAML).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Folder for compare.md, compare.json and plots.")],
+    trials: Annotated[int, typer.Option(min=1, help="Trials with learning per controller.")] = 6,
+    controllers: Annotated[str, typer.Option(help="Comma-separated: pmpc, dmpc, lqr.")] = "pmpc,dmpc,lqr",
+) -> None:
+    """Fly the experiment with each controller, without and with learning, and tabulate."""
+    from .compare import compare_markdown, run_compare
+
+    names = tuple(c.strip() for c in controllers.split(",") if c.strip())
+    summary = _run(lambda: run_compare(config, out, trials=trials, controllers=names,
+                                       log=lambda msg: typer.echo(msg, err=True)))
+    typer.echo(compare_markdown(summary))
+
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -122,6 +122,7 @@ class _Plan:
     input_units: tuple[str, ...]
     T: float | None
     Ts: float | None
+    t_task: tuple[float, float] | None = None  # the task without lead-in/out, from plan/stats
 
 
 @dataclasses.dataclass
@@ -266,8 +267,10 @@ def _read_plan(path: str | os.PathLike) -> _Plan:
                             frames.INPUT_UNITS)
         T = r.attr("plan", "T")
         Ts = r.attr("plan", "Ts")
+        t0, t1 = r.attr("plan/stats", "t_task_start"), r.attr("plan/stats", "t_task_end")
+        task = (float(t0), float(t1)) if t0 is not None and t1 is not None else None
         return _Plan(r.path, t, x, u, des_t, des_x, u_min, u_max, snames, inames, sunits, iunits,
-                     None if T is None else float(T), None if Ts is None else float(Ts))
+                     None if T is None else float(T), None if Ts is None else float(Ts), task)
 
 
 def _read_flight(path: str | os.PathLike) -> _Flight:
@@ -358,6 +361,8 @@ def _errors(fl: _Flight, plan: _Plan | None, names: Sequence[str]) -> tuple[np.n
         raise ArtifactError(f"{fl.path}: no plan given and missing dataset 'x_ref'")
     ex, ey = fl.x[:, ix] - dx, fl.x[:, iy] - dy
     ok = np.isfinite(ex) & np.isfinite(ey)
+    if plan is not None and plan.t_task is not None:  # the task proper, as lmpc report tabulates it
+        ok &= (fl.t >= plan.t_task[0] - 1e-9) & (fl.t <= plan.t_task[1] + 1e-9)
     return np.hypot(ex[ok], ey[ok]), fl.t[ok], against
 
 
@@ -379,7 +384,10 @@ def xy_errors(flight_path: str | os.PathLike, plan_path: str | os.PathLike | Non
     (``numpy.interp``-style, no extrapolation). A sample ``k`` counts only if
     ``t_k`` lies within ``[desired/t[0], desired/t[-1]]``, both desired
     samples bracketing it are finite (desired is NaN where a state is not
-    specified) and the flown position is finite.
+    specified), the flown position is finite and, when the plan records its
+    task window (``plan/stats`` attributes ``t_task_start``, ``t_task_end``),
+    ``t_k`` lies within it: lead-in and lead-out hovers are not counted, as in
+    ``lmpc report``'s table (:func:`lmpc_cli.fly.tracking_errors`).
 
     Parameters
     ----------

@@ -90,7 +90,13 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
                             f"Ts={cfg.controller.Ts:g}")
     seed = cfg.seed * 1000 + trial if seed is None else seed
     opts = FlyOptions(plant=plant, controller=controller, solver=solver, seed=seed, trial=trial, ideal=ideal)
-    flight = fly(plan, art.sha256(plan_path), cfg, opts, progress=progress)
+    sha = art.sha256(plan_path)
+    if plant.startswith("udp://"):
+        from .realtime import fly_udp
+
+        flight = fly_udp(plan, sha, cfg, opts, plant, progress=progress)
+    else:
+        flight = fly(plan, sha, cfg, opts, progress=progress)
     art.write_flight(out, flight, plan.model)
     return flight
 
