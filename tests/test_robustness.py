@@ -186,3 +186,24 @@ def test_killed_flight_leaves_no_partial_file_and_keeps_the_old_one(tmp_path, lo
     proc.communicate(timeout=60)
     assert out.read_bytes() == b"previous flight"
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".flight")) == []
+
+
+@pytest.mark.parametrize("args,match", [
+    (["sitl", "--port", "0", "--config", "configs/circle.yaml"], "--port"),
+    (["fly"], "Missing argument"),
+    (["generate", "configs/circle.yaml"], "Missing option"),
+    (["fly", "x.h5", "-o", "y.h5", "--seed", "-3"], "--seed"),
+    (["nonsense"], "No such command"),
+])
+def test_usage_errors_of_the_console_script_are_one_line(args, match):
+    """Option parsing errors (typer's own) come out as one line with exit code 2 as well."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-c", "from lmpc_cli.cli import entry; entry()", *args],
+                       capture_output=True, text=True, cwd=root, timeout=120)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0], r.stderr
