@@ -14,22 +14,15 @@ import json
 import tempfile
 from pathlib import Path
 
-import yaml
-
 from lmpc_cli import artifacts as art
+from lmpc_cli.config import write_config_variant
 from lmpc_cli.fly import tracking_errors
 from lmpc_cli.stages import run_fly, run_generate, run_learn
 
 
 def study(config: Path, trials: int, overrides: dict) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="lmpc-study-"))
-    cfg = yaml.safe_load(config.read_text())
-    if cfg["model"].get("vehicle"):
-        cfg["model"]["vehicle"] = str((config.parent / cfg["model"]["vehicle"]).resolve())
-    for key, value in overrides.items():
-        cfg[key] = {**(cfg.get(key) or {}), **value}
-    path = tmp / "config.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path = write_config_variant(config, tmp / "config.yaml", **overrides)
     prev, rows = None, []
     for k in range(1, trials + 1):
         d = tmp / f"trial_{k}"

@@ -62,6 +62,21 @@ def atomic_h5(path: str | Path, schema: str, config_yaml: str) -> Iterator[h5py.
         raise
 
 
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write a text file (a summary, a table) atomically: temporary file, then rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
 def _ds(group: h5py.Group, name: str, data: Any, unit: str | None = None, **attrs: Any) -> h5py.Dataset:
     d = group.create_dataset(name, data=np.asarray(data))
     if unit is not None:

@@ -132,7 +132,8 @@ def fly(
     plant: Annotated[str, typer.Option(help="'sim' (simulated vehicle), 'linear' (the model itself) or "
                                             "udp://HOST:PORT (a vehicle on the network link, docs/protocol.md).")] = "sim",
     controller: Annotated[str, typer.Option(help="'pmpc' (the parametrized MPC (28)/(41)), or the baselines "
-                                                 "'dmpc' (discrete finite-horizon MPC) and 'lqr' (clipped LQR).")] = "pmpc",
+                                                 "'dmpc' (discrete finite-horizon MPC, cvxpy/OSQP), 'dmpc-osqp' (OSQP directly) "
+                                                 "and 'lqr' (clipped LQR).")] = "pmpc",
     solver: Annotated[Optional[str], typer.Option(help="'gfdg', 'cvxpy' or 'daqp' (default: config).")] = None,
     seed: Annotated[Optional[int], typer.Option(min=0, help="Seed of the noise (default: 1000 seed + trial).")] = None,
     trial: Annotated[int, typer.Option(min=1, help="Trial number recorded in the log.")] = 1,
@@ -295,7 +296,7 @@ def compare(
     config: Annotated[Path, typer.Argument(help="Experiment config (YAML).")],
     out: Annotated[Path, typer.Option("-o", "--out", help="Folder for compare.md, compare.json and plots.")],
     trials: Annotated[int, typer.Option(min=1, help="Trials with learning per controller.")] = 6,
-    controllers: Annotated[str, typer.Option(help="Comma-separated: pmpc, dmpc, lqr.")] = "pmpc,dmpc,lqr",
+    controllers: Annotated[str, typer.Option(help="Comma-separated: pmpc, dmpc, dmpc-osqp, lqr.")] = "pmpc,dmpc,lqr",
 ) -> None:
     """Fly the experiment with each controller, without and with learning, and tabulate."""
     from .compare import compare_markdown, run_compare

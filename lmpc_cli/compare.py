@@ -37,12 +37,11 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
-import yaml
 
 from . import artifacts as art
 from . import basis
 from .baselines import CONTROLLERS, decision_variables, make_controller
-from .config import ExperimentConfig, load_config
+from .config import ExperimentConfig, load_config, write_config_variant
 from .errors import ConfigError, LmpcError
 
 Progress = Callable[[int, int], None] | None
@@ -194,32 +193,8 @@ def flight_stats(fl: art.Flight, plan: art.Plan, rec: Recorded | None = None) ->
 
 
 def write_variant(base: str | Path, out: str | Path, **sections: Any) -> Path:
-    """A copy of config ``base`` with sections replaced, written to ``out``.
-
-    Relative paths of the base (the vehicle file, a trajectory file) are made
-    absolute so the copy works from any folder. A section given as a mapping
-    replaces the base's section wholesale (``trajectory={...}``) or, for
-    ``basis``/``controller``/``generation``/``learning``/``simulation``,
-    is merged into it.
-    """
-    base = Path(base)
-    cfg = yaml.safe_load(base.read_text())
-    model = cfg.get("model", {})
-    if isinstance(model, dict) and model.get("vehicle") and not Path(str(model["vehicle"])).is_absolute():
-        model["vehicle"] = str((base.parent / model["vehicle"]).resolve())
-    traj = cfg.get("trajectory", {}) or {}
-    if traj.get("kind") == "file" and not Path(str(traj["path"])).is_absolute():
-        traj["path"] = str((base.parent / traj["path"]).resolve())
-    for key, value in sections.items():
-        if key != "trajectory" and isinstance(value, dict) and isinstance(cfg.get(key), dict):
-            cfg[key] = {**cfg[key], **value}
-        else:
-            cfg[key] = value
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    load_config(out)  # validate now, with the file's name in any message
-    return out
+    """A validated copy of config ``base`` with sections changed (:func:`config.write_config_variant`)."""
+    return write_config_variant(base, out, **sections)
 
 
 # ----------------------------------------------------------------------------- the comparison
@@ -362,8 +337,8 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
             entries[name] = e
         figs = [str(p) for p in plot_compare(entries, out)]
     summary["figures"] = figs
-    _atomic_text(out / "compare.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
-    _atomic_text(out / "compare.md", compare_markdown(summary))
+    art.write_text_atomic(out / "compare.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    art.write_text_atomic(out / "compare.md", compare_markdown(summary))
     return summary
 
 
@@ -423,10 +398,11 @@ def compare_markdown(summary: dict) -> str:
     lines = [f"# Controller comparison: {summary['config']}", "",
              f"Trajectory: {desc}. Plant: {summary['plant']}. Trials: {K} (trial 1 without learning). "
              f"Seeds: config seed {summary['seed']} x 1000 + trial, the same for every controller.", "",
-             f"| controller | solver | variables | equalities | bounds | solve median (us) | solve p99 (us) "
-             f"| RMS trial 1 (mm) | max trial 1 (mm) | RMS trial {K} (mm) | max trial {K} (mm) "
-             f"| applied viol. | commanded viol. | between instants viol. | steps at box (%) | non-conv. |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| controller | solver | variables | equalities | bounds | solve median (us) | solve p99 (us) "
+             "| RMS trial 1 (mm) | max trial 1 (mm) "
+             + (f"| RMS trial {K} (mm) | max trial {K} (mm) " if K > 1 else "")
+             + "| applied viol. | commanded viol. | between instants viol. | steps at box (%) | non-conv. |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if K > 1 else "")]
     for name, r in summary["controllers"].items():
         sz = r.get("sizes") or {}
         a = _trial_row(r, 1) or {}
@@ -438,8 +414,8 @@ def compare_markdown(summary: dict) -> str:
             f"| {name}{status} | {r.get('solver', '')} | {sz.get('variables', '-')} | {sz.get('equalities', '-')} "
             f"| {sz.get('inequalities', '-')} | {_fmt(r.get('solve_median_us'), '.1f')} "
             f"| {_fmt(r.get('solve_p99_us'), '.1f')} | {_fmt(a.get('rms_des_mm'))} | {_fmt(a.get('max_des_mm'))} "
-            f"| {_fmt(b.get('rms_des_mm'))} | {_fmt(b.get('max_des_mm'))} "
-            f"| {_fmt(r.get('applied_violation'), '.2g')} | {_fmt(r.get('commanded_violation'), '.3g')} "
+            + (f"| {_fmt(b.get('rms_des_mm'))} | {_fmt(b.get('max_des_mm'))} " if K > 1 else "")
+            + f"| {_fmt(r.get('applied_violation'), '.2g')} | {_fmt(r.get('commanded_violation'), '.3g')} "
             f"| {_fmt(r.get('between_instants_violation'), '.3g')} | {_fmt(r.get('steps_at_box_pct'), '.1f')} "
             f"| {nc} |")
     lines += ["", "Solve times: wall time of one controller step in the flight loop, pooled over all trials "
@@ -475,21 +451,6 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # ----------------------------------------------------------------------------- command line

@@ -307,3 +307,33 @@ def _linear_plant_section(sim: Mapping, model: LinearModel) -> dict:
     if sim.get("disturbance") is not None:
         out["disturbance"] = as_array(sim["disturbance"], "simulation.disturbance", (model.nv,)).tolist()
     return out
+
+
+def write_config_variant(base: str | Path, out: str | Path, validate: bool = True, **sections: Any) -> Path:
+    """Write a copy of config ``base`` with some sections changed, to ``out``.
+
+    Relative paths of the base (the vehicle file, a trajectory file) are made
+    absolute so the copy works from any folder. A mapping given for
+    ``trajectory`` replaces that section whole; for the other sections it is
+    merged into the base's; anything else replaces the section. With
+    ``validate`` the copy is loaded once, so errors name the new file.
+    """
+    base = Path(base)
+    cfg = yaml.safe_load(base.read_text())
+    model = cfg.get("model", {})
+    if isinstance(model, dict) and model.get("vehicle") and not Path(str(model["vehicle"])).is_absolute():
+        model["vehicle"] = str((base.parent / model["vehicle"]).resolve())
+    traj = cfg.get("trajectory", {}) or {}
+    if traj.get("kind") == "file" and not Path(str(traj["path"])).is_absolute():
+        traj["path"] = str((base.parent / traj["path"]).resolve())
+    for key, value in sections.items():
+        if key != "trajectory" and isinstance(value, dict) and isinstance(cfg.get(key), dict):
+            cfg[key] = {**cfg[key], **value}
+        else:
+            cfg[key] = value
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    if validate:
+        load_config(out)
+    return out

@@ -69,14 +69,15 @@ def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
     raise ConfigError(f"--plant: expected 'sim' or 'linear', got {opts.plant!r}")
 
 
-CONTROLLERS = ("pmpc", "dmpc", "lqr")
+CONTROLLERS = ("pmpc", "dmpc", "dmpc-osqp", "lqr")
 
 
 def make_controller(name: str, plan: Plan, cfg: ExperimentConfig, solver: str | None = None):
     """The per-step controller named ``name`` for a plan.
 
     ``pmpc`` is the parametrized MPC of Section IV (:class:`lmpc_cli.track.Tracker`);
-    ``dmpc`` and ``lqr`` are the baselines of :mod:`lmpc_cli.baselines`. Every
+    ``dmpc`` (through cvxpy/OSQP), ``dmpc-osqp`` (OSQP called directly) and ``lqr``
+    are the baselines of :mod:`lmpc_cli.baselines`. Every
     controller offers ``step(k, x0)`` returning an object with ``u0``,
     ``iterations`` and ``converged``, and the plan's ``x_ref``, ``u_ref``.
     """
@@ -84,7 +85,7 @@ def make_controller(name: str, plan: Plan, cfg: ExperimentConfig, solver: str | 
     if name == "pmpc":
         return Tracker(plan, ctrl.Q, ctrl.R, solver=solver or ctrl.solver, tol=ctrl.tol,
                        max_iter=ctrl.max_iter)
-    if name in ("dmpc", "lqr"):
+    if name in ("dmpc", "dmpc-osqp", "lqr"):
         from . import baselines
 
         return baselines.make_baseline(name, plan, cfg)
@@ -102,6 +103,8 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
     """
     solver = opts.solver or cfg.controller.solver
     tracker = controller if controller is not None else make_controller(opts.controller, plan, cfg, solver)
+    if controller is not None and hasattr(controller, "reset"):
+        controller.reset()  # a controller object may have flown before: no stale warm start
     if opts.controller != "pmpc":
         solver = getattr(tracker, "solver_name", opts.controller)
     plant = plant if plant is not None else make_plant(cfg, plan, opts)

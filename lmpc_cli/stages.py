@@ -195,8 +195,8 @@ def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
     summary = {"run": str(run_dir), "trials": rows}
     if len(rows) > 1:
         summary["ratio_last_to_first_rms"] = rows[-1]["rms_xy_mm"] / rows[0]["rms_xy_mm"]
-    _atomic_text(run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
-    _atomic_text(run_dir / "summary.md", summary_markdown(summary))
+    art.write_text_atomic(run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
+    art.write_text_atomic(run_dir / "summary.md", summary_markdown(summary))
     summary["figures"] = [str(p) for p in plot_report(run_dir, run_dir, pdf=pdf)]
     return summary
 
@@ -214,21 +214,6 @@ def summary_markdown(summary: dict) -> str:
     if "ratio_last_to_first_rms" in summary:
         lines += ["", f"RMS error of the last trial / first trial: {summary['ratio_last_to_first_rms']:.3f}"]
     return "\n".join(lines) + "\n"
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # ----------------------------------------------------------------------------- info

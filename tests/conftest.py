@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -22,25 +21,11 @@ def quad_config() -> Path:
 
 
 def write_config(tmp_path: Path, base: Path, **sections) -> Path:
-    """A copy of ``base`` with sections merged (``trajectory`` replaced whole), written into tmp_path.
+    """A copy of ``base`` with sections changed, in tmp_path, not yet validated (see
+    :func:`lmpc_cli.config.write_config_variant`): error-path tests load it themselves."""
+    from lmpc_cli.config import write_config_variant
 
-    Relative paths of the base config are made absolute so the copy works
-    from tmp_path.
-    """
-    cfg = yaml.safe_load(base.read_text())
-    if cfg["model"].get("vehicle"):
-        cfg["model"]["vehicle"] = str((base.parent / cfg["model"]["vehicle"]).resolve())
-    traj = cfg.get("trajectory", {})
-    if traj.get("kind") == "file" and not Path(traj["path"]).is_absolute():
-        traj["path"] = str((base.parent / traj["path"]).resolve())
-    for key, value in sections.items():
-        if key != "trajectory" and isinstance(value, dict) and isinstance(cfg.get(key), dict):
-            cfg[key] = {**cfg[key], **value}
-        else:
-            cfg[key] = value
-    path = tmp_path / f"{base.stem}_test.yaml"
-    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    return path
+    return write_config_variant(base, tmp_path / f"{base.stem}_test.yaml", validate=False, **sections)
 
 
 @pytest.fixture
