@@ -14,25 +14,26 @@ protocol of ``docs/protocol.md`` and paced by the monotonic clock
    the socket without blocking and take the newest valid state; without one
    this period, predict the estimate one period ahead with the model,
    :math:`\hat x \leftarrow A_d \hat x + B_d u_{k-1}` (zero-order hold);
-   check safety; solve (28)/(41) with the :class:`~lmpc_cli.track.Tracker`;
+   check safety; solve (28)/(41) with the :class:`~lmpc_cli.track.Tracker` (or step a baseline);
    send the command.
-3. *Timing.* Per step: ``solve_s``, ``step_s`` (from the estimate in hand,
-   after the drain, to the command sent, as :func:`lmpc_cli.fly.fly`), and ``deadline_miss`` (the command went out
-   more than a period after the step's deadline: the step overran its
-   period, or the loop woke a period or more late). A loop that wakes that
-   late skips to the step due now, as a real-time loop must: the skipped
-   steps are logged as misses with the command the vehicle held, the
-   model's prediction of the state and zero solve time. Summaries (deadline
-   misses, wake-up lateness = jitter, link counters) go to the flight's
-   ``extra``, written as root attributes.
+3. *Timing.* Per step: ``solve_s``; ``step_s``, from the estimate in hand
+   (after the drain) to the command sent, as in :func:`lmpc_cli.fly.fly`;
+   and ``deadline_miss``: the command went out more than a period after the
+   step's deadline (the step overran its period, or the loop woke a period
+   or more late). A loop that wakes that late skips to the step due now, as
+   a real-time loop must: the skipped steps are logged as misses with the
+   command the vehicle held, the model's prediction of the state and zero
+   solve time. Summaries (deadline misses, wake-up lateness = jitter, link
+   counters) go to the flight's ``extra``, written as root attributes.
 
 Safety (abort = stop commanding, send a disarm, return the log with status
 ``aborted`` and the reason): no fresh state for
 ``cfg.safety.state_timeout_periods`` periods; the estimate leaves the box
 ``box_min``/``box_max`` or tilts beyond ``max_tilt``; the solver fails
 ``max_nonconverged`` times in a row; the vehicle reports it disarmed itself;
-Ctrl-C. A completed flight ends with a disarm too (end of session). The
-vehicle's true state is unknown here: ``x_true`` is None.
+Ctrl-C or SIGTERM (caught as a flag and acted on at the next tick, when the
+loop runs in the main thread). A completed flight ends with a disarm too (end
+of session). The vehicle's true state is unknown here: ``x_true`` is None.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ from __future__ import annotations
 import gc
 import json
 import math
+import signal
+import threading
 import time
 from typing import Callable
 
@@ -49,9 +52,8 @@ import scipy.linalg
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .errors import ConfigError
-from .fly import FlyOptions
+from .fly import FlyOptions, make_controller
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
-from .track import Tracker
 
 #: disarm commands sent at the end of a flight (a lost one would leave the vehicle to its failsafe)
 DISARM_REPEAT = 3
@@ -85,15 +87,16 @@ def tick_phase(arrivals: np.ndarray, Ts: float) -> float:
 
 
 def _handshake(vehicle: UdpVehicle, x_init: np.ndarray, Ts: float, timeout_s: float,
-               lock_states: int) -> float | None:
-    """Heartbeats until the vehicle acknowledges; the first tick's time, or None on timeout."""
+               lock_states: int, stopped: Callable[[], bool] = lambda: False) -> float | None:
+    """Heartbeats until the vehicle acknowledges; the first tick's time, or None on timeout
+    (or when ``stopped()``)."""
     perf = time.perf_counter
     t_end = perf() + timeout_s
     next_hb = perf()
     arrivals: list[float] = []
     while len(arrivals) <= lock_states:
         now = perf()
-        if now >= t_end:
+        if now >= t_end or stopped():
             return None
         if now >= next_hb:
             vehicle.send_heartbeat(x_init)
@@ -104,6 +107,12 @@ def _handshake(vehicle: UdpVehicle, x_init: np.ndarray, Ts: float, timeout_s: fl
                 arrivals.append(vehicle.latest_time)
     t_a = tick_phase(np.array(arrivals), Ts) + 0.5 * Ts
     return t_a + math.ceil((perf() - t_a) / Ts + 1e-9) * Ts
+
+
+def _signal_reason(signum: int, when: str) -> str:
+    if signum == signal.SIGINT:
+        return f"interrupted by the user {when}"
+    return f"stopped by {signal.Signals(signum).name} {when}"
 
 
 def _no_state_reason(vehicle: UdpVehicle, url: str, timeout_s: float, n: int, m: int) -> str:
@@ -120,13 +129,14 @@ def _no_state_reason(vehicle: UdpVehicle, url: str, timeout_s: float, n: int, m:
 def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions, url: str,
             progress: Callable[[int, int], None] | None = None, *, handshake_timeout_s: float = 3.0,
             lock_states: int = 5, vehicle: UdpVehicle | None = None,
-            rt_priority: int | None = None) -> Flight:
+            rt_priority: int | None = None, controller=None) -> Flight:
     """Fly ``plan`` in real time against the vehicle at ``url`` (``udp://HOST:PORT``).
 
     Parameters
     ----------
     plan, plan_sha256, cfg, opts : as :func:`lmpc_cli.fly.fly` (``opts.plant`` is ignored:
-        the plant is ``url``; ``opts.seed`` is only recorded)
+        the plant is ``url``; ``opts.seed`` is only recorded; ``opts.controller``
+        is any of :func:`lmpc_cli.fly.make_controller`)
     url : the vehicle, ``udp://HOST:PORT``
     progress : called with (steps done, K) every 10 steps
     handshake_timeout_s : how long to wait for the vehicle's first state, s
@@ -134,6 +144,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     vehicle : an open :class:`UdpVehicle` to use instead of opening one (tests)
     rt_priority : run the loop under SCHED_FIFO at this priority (1..99) if the
         system allows (recorded in ``extra["rt_priority"]``, -1 if refused)
+    controller : overrides the one named by ``opts.controller``, as in :func:`lmpc_cli.fly.fly`
 
     Returns
     -------
@@ -144,17 +155,18 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     Raises
     ------
     ConfigError
-        For a malformed URL or controller option (before anything is sent).
+        For a malformed URL or an unknown controller (before anything is sent).
     """
-    if opts.controller != "pmpc":
-        raise ConfigError(f"--controller: expected 'pmpc', got {opts.controller!r}")
     parse_url(url)
-    ctrl, safety, model = cfg.controller, cfg.safety, plan.model
-    solver = opts.solver or ctrl.solver
-    tracker = Tracker(plan, ctrl.Q, ctrl.R, solver=solver, tol=ctrl.tol, max_iter=ctrl.max_iter)
+    safety, model = cfg.safety, plan.model
+    solver = opts.solver or cfg.controller.solver
+    tracker = controller if controller is not None else make_controller(opts.controller, plan, cfg, solver)
+    if opts.controller != "pmpc":
+        solver = getattr(tracker, "solver_name", opts.controller)
     K, n, m, Ts = plan.t.size, model.n, model.m, plan.Ts
     tracker.step(0, plan.x[0])  # warm-up: JIT compilation and caches, off the clock
-    tracker.reset()
+    if hasattr(tracker, "reset"):
+        tracker.reset()
     Ad, Bd = discretize(model.A, model.B, Ts)
     names = model.state_names
     pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
@@ -178,12 +190,25 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     t_first = None
     gc_enabled = gc.isenabled()
     old_sched = None
+    # SIGINT/SIGTERM only raise a flag the loop checks every tick: an exception raised
+    # asynchronously inside the compiled solver would not arrive as KeyboardInterrupt
+    caught: dict = {"signal": None}
+    old_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        def _on_signal(signum, frame):
+            caught["signal"] = signum
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old_handlers[sig] = signal.signal(sig, _on_signal)
     try:
         gc.collect()  # before the handshake: a full collection can take longer than a period
         gc.freeze()
         old_sched = set_realtime_priority(rt_priority)
-        t_first = _handshake(vehicle, plan.x[0], Ts, handshake_timeout_s, lock_states)
-        if t_first is None:
+        t_first = _handshake(vehicle, plan.x[0], Ts, handshake_timeout_s, lock_states,
+                             stopped=lambda: caught["signal"] is not None)
+        if caught["signal"] is not None:
+            status, reason = "aborted", _signal_reason(caught["signal"], "before the flight started")
+        elif t_first is None:
             status, reason = "aborted", _no_state_reason(vehicle, url, handshake_timeout_s, n, m)
         else:
             x_est, u_prev = vehicle.latest.values.copy(), np.zeros(m)
@@ -206,6 +231,9 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                         X[j], U[j], conv[j], miss[j] = x_est, u_prev, True, True
                     k_done = k = k_now
                     deadline = t_first + k * Ts
+                if caught["signal"] is not None:
+                    status, reason = "aborted", _signal_reason(caught["signal"], f"at t = {k * Ts:.2f} s")
+                    break
                 late[k], ran[k] = lateness, True
                 st = vehicle.poll()
                 t_in = perf()  # the estimate is in hand
@@ -255,6 +283,8 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     except KeyboardInterrupt:
         status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
     finally:
+        for sig, h in old_handlers.items():
+            signal.signal(sig, h)
         restore_priority(old_sched)
         if gc_enabled:
             gc.enable()

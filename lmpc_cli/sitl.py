@@ -60,20 +60,28 @@ WAITING, READY, ARMED, FAILSAFE = "waiting", "ready", "armed", "failsafe"
 class _LinearVehicle:
     """dx/dt = A x + B sat(u) + G v of a user model, integrated exactly over any interval.
 
-    (The commands arrive at arbitrary instants, so the plant is stepped over
-    intervals of any length; :class:`lmpc_cli.plants.linear.LinearPlant` is
-    discretized for one fixed Ts.) noise_std : float or (n,) measurement
-    noise std, state units; v : (nv,) constant disturbance; seed : noise seed.
+    The commands arrive at arbitrary instants, so the plant is stepped over
+    intervals of any length (:class:`lmpc_cli.plants.linear.LinearPlant` is
+    discretized for one fixed Ts). Intervals are whole multiples of
+    :attr:`QUANTUM`; the remainder is carried to the next step, so the plant's
+    time stays within QUANTUM/2 of the sum of the intervals. The transition
+    matrices for up to 2 Ts are tabulated at construction (scipy's ``expm``
+    uses multithreaded BLAS, which starves a real-time loop on a small
+    machine); longer intervals are composed from the table.
+
+    noise_std : float or (n,) measurement noise std, state units;
+    v : (nv,) constant disturbance; seed : noise seed; Ts : period, s (sizes the table).
     """
 
-    def __init__(self, model, noise_std=0.0, v=None, seed: int = 0):
+    QUANTUM = 1e-4  # s
+
+    def __init__(self, model, noise_std=0.0, v=None, seed: int = 0, Ts: float = 0.01):
         import scipy.linalg
 
-        self._expm = scipy.linalg.expm
         n, m, nv = model.n, model.m, model.nv
         self.model = model
-        self._M = np.zeros((n + m + nv, n + m + nv))
-        self._M[:n, :n], self._M[:n, n:n + m], self._M[:n, n + m:] = model.A, model.B, model.G
+        M = np.zeros((n + m + nv, n + m + nv))
+        M[:n, :n], M[:n, n:n + m], M[:n, n + m:] = model.A, model.B, model.G
         try:
             self._noise = np.broadcast_to(np.asarray(noise_std, dtype=float), (n,)).copy()
             self._v = np.zeros(nv) if v is None else np.broadcast_to(np.asarray(v, dtype=float), (nv,)).copy()
@@ -81,15 +89,40 @@ class _LinearVehicle:
             raise ConfigError(f"simulation: {exc}") from None
         self._rng = np.random.default_rng(seed)
         self._x = np.zeros(n)
+        self._carry = 0.0
+        # E(q) = expm(M q QUANTUM) for q = 0 .. 2 Ts / QUANTUM, by repeated products of E(1)
+        q_max = max(1, int(math.ceil(2.0 * Ts / self.QUANTUM)))
+        E1 = scipy.linalg.expm(M * self.QUANTUM)
+        self._E = np.empty((q_max + 1,) + M.shape)
+        self._E[0] = np.eye(M.shape[0])
+        for q in range(1, q_max + 1):
+            self._E[q] = self._E[q - 1] @ E1
+
+    def _transition(self, q: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A_d, B_d, G_d v) over q quanta; longer than the table: composed from its entries."""
+        q_max = self._E.shape[0] - 1
+        E = self._E[min(q, q_max)]
+        rest = q - q_max
+        while rest > 0:
+            E = self._E[min(rest, q_max)] @ E
+            rest -= q_max
+        n, m = self.model.n, self.model.m
+        return E[:n, :n], E[:n, n:n + m], E[:n, n + m:] @ self._v
 
     def reset(self, x0=None) -> None:
         self._x = np.zeros(self.model.n) if x0 is None else np.array(x0, dtype=float)
+        self._carry = 0.0
 
     def step(self, u_dev: np.ndarray, dt: float) -> None:
-        n, m = self.model.n, self.model.m
-        E = self._expm(self._M * dt)
+        """Hold u_dev (m,) over dt s (plus the carried remainder) and integrate exactly."""
+        total = dt + self._carry
+        q = int(round(total / self.QUANTUM))
+        self._carry = total - q * self.QUANTUM
+        if q <= 0:
+            return
+        Ad, Bd, w = self._transition(q)
         u = np.clip(u_dev, self.model.u_min, self.model.u_max)
-        self._x = E[:n, :n] @ self._x + E[:n, n:n + m] @ u + E[:n, n + m:] @ self._v
+        self._x = Ad @ self._x + Bd @ u + w
         if not np.all(np.isfinite(self._x)):
             raise RunTimeFailure("linear plant state became non-finite")
 
@@ -107,13 +140,14 @@ def make_vehicle(cfg: ExperimentConfig, seed: int = 0, ideal: bool = False):
         from . import vehicle
         from .plants import sim
 
-        section = {k: v for k, v in cfg.resolved["model"].items() if k != "G"}  # G: the model's, not the vehicle's
+        # G belongs to the controller's model, not to the vehicle's parameters
+        section = {k: v for k, v in cfg.resolved["model"].items() if k != "G"}
         params, _ = vehicle.params_from_mapping(section, base_dir=cfg.base_dir)
         sim_cfg = sim.SimConfig.ideal() if ideal else sim.sim_config_from_mapping(cfg.simulation)[0]
         return sim.Simulator(params, sim_cfg, seed=seed)
     sec = cfg.simulation or {}
     return _LinearVehicle(cfg.model, 0.0 if ideal else sec.get("noise_std", 0.0),
-                          None if ideal else sec.get("disturbance"), seed=seed)
+                          None if ideal else sec.get("disturbance"), seed=seed, Ts=cfg.controller.Ts)
 
 
 # ----------------------------------------------------------------------------- impairment
@@ -325,14 +359,14 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
     sessions, session_ends, failsafe_events, latency_* (state measured -> command
     received), duration_s, stopped_by.
     """
-    if isinstance(port, bool) or int(port) != port or not 0 <= int(port) <= 65535:
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
         raise ConfigError(f"sitl: port must be an integer in 0..65535, got {port!r}")
     loss = _check(loss, "loss", 0.0, 1.0, hi_open=True)
     delay = _check(delay, "delay", 0.0, 10.0)
     jitter = _check(jitter, "jitter", 0.0, 10.0)
     if duration is not None:
         duration = _check(duration, "duration", 0.0, math.inf)
-    if isinstance(failsafe_periods, bool) or int(failsafe_periods) != failsafe_periods or failsafe_periods < 1:
+    if isinstance(failsafe_periods, bool) or not isinstance(failsafe_periods, int) or failsafe_periods < 1:
         raise ConfigError(f"sitl: failsafe_periods must be a positive integer, got {failsafe_periods!r}")
     Ts = cfg.controller.Ts
     disarm_after_s = _check(disarm_after_s, "disarm_after_s", failsafe_periods * Ts, math.inf)
@@ -345,7 +379,8 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         sock.bind((host, int(port)))
     except (OSError, OverflowError) as exc:
         sock.close()
-        raise ConfigError(f"sitl: cannot listen on {host}:{port}: {getattr(exc, 'strerror', None) or exc}") from None
+        why = getattr(exc, "strerror", None) or exc
+        raise ConfigError(f"sitl: cannot listen on {host}:{port}: {why}") from None
     sock.setblocking(False)
     link.enable_rx_timestamps(sock)
     bound = sock.getsockname()

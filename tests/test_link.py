@@ -33,7 +33,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lmpc_cli import artifacts as art
@@ -372,10 +372,74 @@ def test_a_vehicle_of_other_dimensions_is_named(short):
     assert stats["dropped"].get("dimension", 0) >= 1
 
 
-def test_bad_url_is_a_config_error(short):
+def test_impairment_is_seeded_and_has_the_asked_statistics():
+    def draw(seed):
+        rng = np.random.default_rng(seed)
+        return [sitl.impair(rng, 0.05, 0.002, 0.001) for _ in range(20000)]
+
+    a = draw(1)
+    assert a == draw(1) and a != draw(2)
+    d = np.array([v for v in a if v is not None])
+    assert abs((len(a) - d.size) / len(a) - 0.05) < 0.006  # 5 % lost, +- 2 sigma
+    assert d.min() >= 0.001 and d.max() <= 0.003 and abs(d.mean() - 0.002) < 2e-5
+
+
+def test_sitl_main_reports_bad_options(short, capsys):
+    path, _, _ = short
+    assert sitl.main(["--config", str(path), "--port", "0", "--loss", "2"]) == 2
+    assert "error: sitl: loss must be in [0, 1), got 2.0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("controller, how", [("pmpc", "signal"), ("lqr", "signal"), ("pmpc", "exception")])
+def test_ctrl_c_aborts_and_disarms_the_vehicle(short, controller, how):
+    """A real SIGINT (caught as a flag, acted on at the next tick), or a KeyboardInterrupt
+    raised from inside the loop: either way an aborted log and a disarmed vehicle."""
+    import os
+    import signal
+
+    _, cfg, plan = short
+
+    def progress(done, total):
+        if done >= 30:
+            if how == "exception":
+                raise KeyboardInterrupt
+            if done < 40:
+                os.kill(os.getpid(), signal.SIGINT)
+
+    with _sitl_thread(cfg, ideal=True, failsafe_periods=20) as (url, stats):
+        fl = realtime.fly_udp(plan, "0" * 64, cfg, FlyOptions(controller=controller), url, progress=progress)
+    assert fl.status == "aborted" and fl.status_reason.startswith("interrupted by the user at t = 0.")
+    assert 30 <= fl.t.size < 40 and fl.controller == controller
+    assert stats["session_ends"] == {"disarmed by the controller": 1}
+
+
+def test_a_user_model_of_other_dimensions_flies_through_the_link():
+    """The quadrotor of configs/quadrotor.yaml (n = 12, m = 4) against the SITL's linear
+    vehicle, over the first 2 s of its plan: tracks like the in-process linear plant."""
+    import dataclasses
+
+    quad = load_config(CONFIGS / "quadrotor.yaml")
+    quad = dataclasses.replace(quad, safety=dataclasses.replace(quad.safety, state_timeout_periods=20))
+    full = generate(quad)
+    K = 200
+    plan = dataclasses.replace(full, t=full.t[:K], x=full.x[:K], u=full.u[:K])
+    ref = tracking_errors(fly(plan, "0" * 64, quad, FlyOptions()))["rms_ref_m"]
+    with _sitl_process(CONFIGS / "quadrotor.yaml", *TOLERANT) as (proc, url, stats):
+        fl = realtime.fly_udp(plan, "0" * 64, quad, FlyOptions(), url)
+    assert fl.status == "completed", fl.status_reason
+    assert fl.u.shape == (K, 4) and fl.x.shape == (K, 12)
+    assert tracking_errors(fl)["rms_ref_m"] <= 1.5 * ref + 1e-3
+    # every command sent arrived (loopback), plus the first of the three disarms
+    late = sum(stats["dropped"].get(r, 0) for r in ("stale", "out_of_order"))
+    assert stats["received"]["command"] + late == fl.extra["commands_sent"] + 1
+
+
+def test_bad_url_or_controller_is_a_config_error(short):
     _, cfg, plan = short
     with pytest.raises(ConfigError, match="udp://HOST:PORT"):
         realtime.fly_udp(plan, "0" * 64, cfg, FlyOptions(), "udp:/nowhere")
+    with pytest.raises(ConfigError, match="--controller"):
+        realtime.fly_udp(plan, "0" * 64, cfg, FlyOptions(controller="pid"), f"udp://{LOCAL}:9")
 
 
 # ----------------------------------------------------------------------------- flights against a SITL process
@@ -390,7 +454,8 @@ def _sitl_process(config: Path, *args: str):
     try:
         r, _, _ = select.select([p.stdout], [], [], 30)
         line = p.stdout.readline() if r else ""
-        assert "listening on udp://" in line, f"sitl did not start: {line!r} {p.stderr.read() if p.poll() else ''}"
+        err = p.stderr.read() if p.poll() is not None else ""
+        assert "listening on udp://" in line, f"sitl did not start: {line!r} {err}"
         yield p, line.split()[-1], stats
     finally:
         if p.poll() is None:
@@ -473,7 +538,8 @@ def test_circle_through_the_link_tracks_like_the_in_process_flight(short, tmp_pa
     assert fl.status == "completed", fl.status_reason
     assert fl.t.size == plan.t.size and fl.plant == url and fl.x_true is None
     rms = tracking_errors(fl)["rms_ref_m"]
-    assert rms <= 1.5 * ref + 1e-3, (rms, ref, {k: v for k, v in fl.extra.items() if k != "link_stats"}, vstats)
+    figures = {k: v for k, v in fl.extra.items() if k != "link_stats"}
+    assert rms <= 1.5 * ref + 1e-3, (rms, ref, figures, vstats)
     misses = float(np.mean(fl.deadline_miss))
     assert misses <= 0.05 + 2 * canary["late"], (misses, canary["late"])
     assert fl.extra["deadline_misses"] == int(np.sum(fl.deadline_miss))
@@ -534,3 +600,40 @@ def test_killing_the_vehicle_aborts_within_half_a_second_with_a_log(short, tmp_p
     art.write_flight(p, fl, plan.model)
     back = art.read_flight(p)
     assert back.status == "aborted" and back.t.size == fl.t.size and np.all(np.isfinite(back.x))
+
+
+def test_lmpc_fly_over_udp_interrupted_writes_an_aborted_log_and_exits_1(short, tmp_path):
+    """The CLI end to end: ``lmpc fly PLAN --plant udp://...`` against the SITL process, SIGINT
+    once its flight loop runs (its progress bar's label): exit 1, no traceback, an aborted log."""
+    import os
+    import signal
+
+    path, cfg, plan = short
+    plan_path, out = tmp_path / "plan.h5", tmp_path / "flight.h5"
+    art.write_plan(plan_path, plan)
+    with _sitl_process(path, *TOLERANT) as (_, url, vstats):
+        lmpc = [sys.executable, "-c", "from lmpc_cli.cli import app; app(prog_name='lmpc')"]  # the console script
+        proc = subprocess.Popen([*lmpc, "fly", str(plan_path), "-o", str(out), "--plant", url],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            seen, end = b"", time.perf_counter() + 60
+            while b"fly" not in seen and time.perf_counter() < end:
+                r, _, _ = select.select([proc.stderr], [], [], 1.0)
+                chunk = os.read(proc.stderr.fileno(), 4096) if r else b""  # unbuffered: select stays true
+                if r and not chunk:
+                    break
+                seen += chunk
+            time.sleep(0.3)
+            assert proc.poll() is None, f"the flight ended before it could be interrupted: {seen!r}"
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=30)
+            err = (seen + err).decode()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    assert proc.returncode == 1, err
+    assert "Traceback" not in err and "flight aborted: interrupted by the user" in err
+    fl = art.read_flight(out)
+    assert fl.status == "aborted" and fl.plant == url and 0 < fl.t.size < plan.t.size
+    assert vstats["session_ends"] == {"disarmed by the controller": 1}
