@@ -389,8 +389,9 @@ def read_flight(path: str | Path) -> Flight:
         conv = _get(f, "converged", path, (K,)).astype(bool) if "converged" in f else np.ones(K, bool)
         model = _read_model(f, path) if "model" in f else None
         config_yaml = str(_attr(f, "config", path))
-        extra = {k: f.attrs[k] for k in ("wall_time_s", "realtime_factor", "deadline_misses", "ideal")
-                 if k in f.attrs}
+        standard = {"schema", "schema_version", "lmpc_version", "config", "created", "plan_sha256", "plant",
+                    "controller", "solver", "status", "status_reason", "seed", "trial", "n_nonconverged"}
+        extra = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items() if k not in standard}
     return Flight(str(attrs["plan_sha256"]), str(attrs["plant"]), str(attrs["controller"]),
                   str(attrs["solver"]), int(attrs["seed"]), int(attrs["trial"]), str(attrs["status"]),
                   str(attrs["status_reason"]), t, x, u, x_ref, u_ref, x_true, solve_s, iters, step_s, miss,

@@ -140,6 +140,10 @@ def fly(
     config: Annotated[Optional[Path], typer.Option(
         help="Config for the simulator and controller (default: the one embedded in the plan).")] = None,
     ideal: Annotated[bool, typer.Option(help="No repeatable disturbance and no noise.")] = False,
+    rt_priority: Annotated[Optional[int], typer.Option(min=1, max=99, help="SCHED_FIFO priority of the "
+                                                                             "udp:// loop, if permitted.")] = None,
+    handshake_timeout: Annotated[float, typer.Option(min=0.1, help="Seconds to wait for the vehicle's "
+                                                                    "first state (udp://).")] = 3.0,
     quiet: Quiet = False,
 ) -> None:
     """Track a plan in closed loop with the parametrized MPC (Section IV, eqs. 25-28, 41)."""
@@ -147,7 +151,8 @@ def fly(
 
     bar = _Bar("fly", quiet)
     fl = _run(lambda: run_fly(plan, out, plant=plant, controller=controller, solver=solver, seed=seed,
-                              trial=trial, config=config, ideal=ideal, progress=bar))
+                              trial=trial, config=config, ideal=ideal, progress=bar,
+                              rt_priority=rt_priority, handshake_timeout_s=handshake_timeout))
     bar.close()
     import numpy as np
 
@@ -159,6 +164,11 @@ def fly(
             msg += f", RMS xy error vs plan {1e3 * tracking_errors(fl)['rms_ref_m']:.2f} mm"
         msg += (f", solve median {1e6 * np.median(fl.solve_s):.0f} us p99 "
                 f"{1e6 * np.percentile(fl.solve_s, 99):.0f} us, non-converged {fl.n_nonconverged}")
+        if plant.startswith("udp://"):
+            ex = fl.extra
+            msg += (f", deadline misses {int(np.sum(fl.deadline_miss))}, jitter p99 "
+                    f"{1e3 * float(ex.get('jitter_p99_s', float('nan'))):.2f} ms, packets missing "
+                    f"{ex.get('packets_missing', 'n/a')}")
     typer.echo(msg)
     if fl.status != "completed":
         typer.echo(f"error: flight aborted: {fl.status_reason}", err=True)
@@ -267,15 +277,22 @@ def bench(
 
 @app.command()
 def sitl(
-    port: Annotated[int, typer.Option(min=1, max=65535, help="UDP port to listen on.")],
+    port: Annotated[int, typer.Option(min=0, max=65535, help="UDP port to listen on (0: any free port).")],
     config: Annotated[Path, typer.Option(help="Config naming the vehicle and simulation.")],
     host: Annotated[str, typer.Option(help="Address to bind.")] = "127.0.0.1",
     seed: Annotated[int, typer.Option(min=0, help="Seed of the noise and the link impairments.")] = 0,
-    loss: Annotated[float, typer.Option(min=0.0, max=1.0, help="Fraction of datagrams dropped.")] = 0.0,
+    loss: Annotated[float, typer.Option(min=0.0, max=0.99, help="Fraction of datagrams dropped.")] = 0.0,
     delay: Annotated[float, typer.Option(min=0.0, help="Added one-way delay, s.")] = 0.0,
-    jitter: Annotated[float, typer.Option(min=0.0, help="Std of the added delay, s.")] = 0.0,
+    jitter: Annotated[float, typer.Option(min=0.0, help="Half-width of the uniform delay jitter, s.")] = 0.0,
+    impair_commands: Annotated[bool, typer.Option(help="Also impair the incoming commands.")] = False,
+    failsafe_periods: Annotated[int, typer.Option(min=1, help="Periods without a command before the "
+                                                              "vehicle holds hover trim.")] = 3,
+    disarm_after: Annotated[float, typer.Option(min=0.0, help="Seconds without a command before it "
+                                                               "disarms.")] = 0.5,
     duration: Annotated[Optional[float], typer.Option(min=0.0, help="Stop after this many s.")] = None,
     ideal: Annotated[bool, typer.Option(help="No repeatable disturbance and no noise.")] = False,
+    rt_priority: Annotated[Optional[int], typer.Option(min=1, max=99, help="SCHED_FIFO priority, if "
+                                                                             "permitted.")] = None,
 ) -> None:
     """Run the simulated vehicle as a separate real-time process speaking the UDP protocol."""
     from .config import load_config
@@ -283,9 +300,11 @@ def sitl(
 
     def go():
         cfg = load_config(config)
-        typer.echo(f"sitl: vehicle {cfg.model.name} on udp://{host}:{port} (Ctrl-C to stop)", err=True)
         return serve(cfg, port, host=host, seed=seed, loss=loss, delay=delay, jitter=jitter,
-                     duration=duration, ideal=ideal)
+                     duration=duration, ideal=ideal, impair_commands=impair_commands,
+                     failsafe_periods=failsafe_periods, disarm_after_s=disarm_after, rt_priority=rt_priority,
+                     ready=lambda h, p: typer.echo(f"lmpc sitl: listening on udp://{h}:{p} (Ctrl-C to stop)",
+                                                   err=True))
 
     stats = _run(go)
     typer.echo(json.dumps(stats, indent=2, default=str))

@@ -10,9 +10,12 @@ user interrupts; the log up to that point is kept.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import signal
+import threading
 import time
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -72,6 +75,36 @@ def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
 CONTROLLERS = ("pmpc", "dmpc", "dmpc-osqp", "lqr")
 
 
+@contextlib.contextmanager
+def signals_as_flag() -> Iterator[dict]:
+    """SIGINT and SIGTERM set ``caught["signal"]`` instead of raising.
+
+    A flight loop checks the flag once per step and ends the flight cleanly: a
+    KeyboardInterrupt raised asynchronously inside the compiled solver would
+    surface as a SystemError instead. Outside the main thread nothing changes.
+    """
+    caught: dict = {"signal": None}
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        def _on_signal(signum, frame):
+            caught["signal"] = signum
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, _on_signal)
+    try:
+        yield caught
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def signal_reason(signum: int, when: str) -> str:
+    """The status reason of a flight ended by a signal."""
+    if signum == signal.SIGINT:
+        return f"interrupted by the user {when}"
+    return f"stopped by {signal.Signals(signum).name} {when}"
+
+
 def make_controller(name: str, plan: Plan, cfg: ExperimentConfig, solver: str | None = None):
     """The per-step controller named ``name`` for a plan.
 
@@ -126,8 +159,13 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
     consecutive = 0
     k_done = 0
     perf = time.perf_counter
+    stop = contextlib.ExitStack()
+    caught = stop.enter_context(signals_as_flag())
     try:
         for k in range(K):
+            if caught["signal"] is not None:
+                status, reason = "aborted", signal_reason(caught["signal"], f"at t = {k * Ts:.2f} s")
+                break
             x0 = plant.measure()
             t0 = perf()  # the step runs from the estimate's arrival to the command's departure
             if not np.all(np.isfinite(x0)):
@@ -159,8 +197,10 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
                 break
             if progress is not None:
                 progress(k + 1, K)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # outside the main thread, or before the handler was set
         status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
+    finally:
+        stop.close()
     wall = time.perf_counter() - wall0
     sl = slice(0, k_done)
     is_sim = not str(getattr(plant, "name", "sim")).startswith("udp")

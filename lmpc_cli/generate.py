@@ -34,7 +34,7 @@ import numpy as np
 from . import basis
 from .artifacts import Learned, Plan
 from .config import ExperimentConfig
-from .errors import ArtifactError, ConfigError, InfeasibleError
+from .errors import ArtifactError, InfeasibleError
 from .problem import dynamics_matrices
 from .trajectories import Desired, desired_from_mapping
 

@@ -29,7 +29,7 @@ diagonal in w and the box (8) is a plain bound on w.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

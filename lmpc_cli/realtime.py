@@ -38,11 +38,10 @@ of session). The vehicle's true state is unknown here: ``x_true`` is None.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import math
-import signal
-import threading
 import time
 from typing import Callable
 
@@ -51,8 +50,7 @@ import scipy.linalg
 
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
-from .errors import ConfigError
-from .fly import FlyOptions, make_controller
+from .fly import FlyOptions, make_controller, signal_reason, signals_as_flag
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
 
 #: disarm commands sent at the end of a flight (a lost one would leave the vehicle to its failsafe)
@@ -107,12 +105,6 @@ def _handshake(vehicle: UdpVehicle, x_init: np.ndarray, Ts: float, timeout_s: fl
                 arrivals.append(vehicle.latest_time)
     t_a = tick_phase(np.array(arrivals), Ts) + 0.5 * Ts
     return t_a + math.ceil((perf() - t_a) / Ts + 1e-9) * Ts
-
-
-def _signal_reason(signum: int, when: str) -> str:
-    if signum == signal.SIGINT:
-        return f"interrupted by the user {when}"
-    return f"stopped by {signal.Signals(signum).name} {when}"
 
 
 def _no_state_reason(vehicle: UdpVehicle, url: str, timeout_s: float, n: int, m: int) -> str:
@@ -192,14 +184,8 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     old_sched = None
     # SIGINT/SIGTERM only raise a flag the loop checks every tick: an exception raised
     # asynchronously inside the compiled solver would not arrive as KeyboardInterrupt
-    caught: dict = {"signal": None}
-    old_handlers = {}
-    if threading.current_thread() is threading.main_thread():
-        def _on_signal(signum, frame):
-            caught["signal"] = signum
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old_handlers[sig] = signal.signal(sig, _on_signal)
+    stop = contextlib.ExitStack()
+    caught = stop.enter_context(signals_as_flag())
     try:
         gc.collect()  # before the handshake: a full collection can take longer than a period
         gc.freeze()
@@ -207,7 +193,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
         t_first = _handshake(vehicle, plan.x[0], Ts, handshake_timeout_s, lock_states,
                              stopped=lambda: caught["signal"] is not None)
         if caught["signal"] is not None:
-            status, reason = "aborted", _signal_reason(caught["signal"], "before the flight started")
+            status, reason = "aborted", signal_reason(caught["signal"], "before the flight started")
         elif t_first is None:
             status, reason = "aborted", _no_state_reason(vehicle, url, handshake_timeout_s, n, m)
         else:
@@ -232,7 +218,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                     k_done = k = k_now
                     deadline = t_first + k * Ts
                 if caught["signal"] is not None:
-                    status, reason = "aborted", _signal_reason(caught["signal"], f"at t = {k * Ts:.2f} s")
+                    status, reason = "aborted", signal_reason(caught["signal"], f"at t = {k * Ts:.2f} s")
                     break
                 late[k], ran[k] = lateness, True
                 st = vehicle.poll()
@@ -283,8 +269,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     except KeyboardInterrupt:
         status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
     finally:
-        for sig, h in old_handlers.items():
-            signal.signal(sig, h)
+        stop.close()
         restore_priority(old_sched)
         if gc_enabled:
             gc.enable()

@@ -71,7 +71,8 @@ def _plan_length(cfg: ExperimentConfig) -> int:
 
 def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controller: str = "pmpc",
             solver: str | None = None, seed: int | None = None, trial: int = 1,
-            config: str | Path | None = None, ideal: bool = False, progress: Progress = None) -> art.Flight:
+            config: str | Path | None = None, ideal: bool = False, progress: Progress = None,
+            rt_priority: int | None = None, handshake_timeout_s: float = 3.0) -> art.Flight:
     """``lmpc fly``: Section IV in closed loop; writes the flight log even when aborted."""
     from .fly import FlyOptions, fly
 
@@ -94,7 +95,8 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
     if plant.startswith("udp://"):
         from .realtime import fly_udp
 
-        flight = fly_udp(plan, sha, cfg, opts, plant, progress=progress)
+        flight = fly_udp(plan, sha, cfg, opts, plant, progress=progress, rt_priority=rt_priority,
+                         handshake_timeout_s=handshake_timeout_s)
     else:
         flight = fly(plan, sha, cfg, opts, progress=progress)
     art.write_flight(out, flight, plan.model)
@@ -250,9 +252,7 @@ def describe(path: str | Path) -> dict:
                "iterations_max": int(np.max(fl.iterations)) if fl.t.size else None}
         if fl.t.size and fl.model is not None and {"x", "y"} <= set(fl.model.state_names):
             out.update(tracking_errors(fl))
-        for k in ("wall_time_s", "realtime_factor", "deadline_misses"):
-            if k in fl.extra:
-                out[k] = fl.extra[k]
+        out.update({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in fl.extra.items()})
         return out
     if schema == art.LEARNED:
         lr = art.read_learned(path)

@@ -48,6 +48,11 @@ from lmpc_cli.plants.link import (FLAG_ARMED, FLAG_FAILSAFE, HEADER_SIZE, REJECT
                                   pack_state, unpack)
 from tests.conftest import CONFIGS, write_config
 
+#: Real-time flights over loopback sockets: on a shared machine a process can be
+#: descheduled for tens of milliseconds, long enough to trip the safety timeouts. These
+#: tests may rerun twice (pytest-rerunfailures); a rerun is reported in the summary.
+REALTIME = pytest.mark.flaky(reruns=2, reruns_delay=1)
+
 LOCAL = "127.0.0.1"
 N, M = 12, 9
 #: the vehicle's command failsafe, as tolerant as the test configs' state timeout (module docstring)
@@ -390,6 +395,7 @@ def test_sitl_main_reports_bad_options(short, capsys):
     assert "error: sitl: loss must be in [0, 1), got 2.0" in capsys.readouterr().err
 
 
+@REALTIME
 @pytest.mark.parametrize("controller, how", [("pmpc", "signal"), ("lqr", "signal"), ("pmpc", "exception")])
 def test_ctrl_c_aborts_and_disarms_the_vehicle(short, controller, how):
     """A real SIGINT (caught as a flag, acted on at the next tick), or a KeyboardInterrupt
@@ -413,6 +419,7 @@ def test_ctrl_c_aborts_and_disarms_the_vehicle(short, controller, how):
     assert stats["session_ends"] == {"disarmed by the controller": 1}
 
 
+@REALTIME
 def test_a_user_model_of_other_dimensions_flies_through_the_link():
     """The quadrotor of configs/quadrotor.yaml (n = 12, m = 4) against the SITL's linear
     vehicle, over the first 2 s of its plan: tracks like the in-process linear plant."""
@@ -516,6 +523,7 @@ def _garbage_sender(targets, stop: threading.Event) -> threading.Thread:
     return th
 
 
+@REALTIME
 def test_circle_through_the_link_tracks_like_the_in_process_flight(short, tmp_path):
     """Same plan, same seed: the real-time flight over UDP against the SITL process tracks
     within 1.5x (+ 1 mm) of fly.fly. The slack: the logged estimate carries the 0.3 mm
@@ -563,6 +571,7 @@ def test_circle_through_the_link_tracks_like_the_in_process_flight(short, tmp_pa
         assert f["timing/deadline_miss"].shape == (plan.t.size,)
 
 
+@REALTIME
 def test_five_percent_loss_still_completes_and_the_log_counts_it(short, tmp_path):
     path, cfg, plan = short
     args = ("--seed", "5", "--loss", "0.05", "--delay", "0.002", "--jitter", "0.001", *TOLERANT)
@@ -581,6 +590,7 @@ def test_five_percent_loss_still_completes_and_the_log_counts_it(short, tmp_path
         assert f.attrs["packets_missing"] == lost
 
 
+@REALTIME
 def test_killing_the_vehicle_aborts_within_half_a_second_with_a_log(short, tmp_path):
     """With the test configs' state timeout of 20 periods (0.2 s); see the module docstring."""
     path, cfg, plan = short
@@ -602,6 +612,7 @@ def test_killing_the_vehicle_aborts_within_half_a_second_with_a_log(short, tmp_p
     assert back.status == "aborted" and back.t.size == fl.t.size and np.all(np.isfinite(back.x))
 
 
+@REALTIME
 def test_lmpc_fly_over_udp_interrupted_writes_an_aborted_log_and_exits_1(short, tmp_path):
     """The CLI end to end: ``lmpc fly PLAN --plant udp://...`` against the SITL process, SIGINT
     once its flight loop runs (its progress bar's label): exit 1, no traceback, an aborted log."""

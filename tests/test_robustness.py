@@ -189,7 +189,7 @@ def test_killed_flight_leaves_no_partial_file_and_keeps_the_old_one(tmp_path, lo
 
 
 @pytest.mark.parametrize("args,match", [
-    (["sitl", "--port", "0", "--config", "configs/circle.yaml"], "--port"),
+    (["sitl", "--port", "-1", "--config", "configs/circle.yaml"], "--port"),
     (["fly"], "Missing argument"),
     (["generate", "configs/circle.yaml"], "Missing option"),
     (["fly", "x.h5", "-o", "y.h5", "--seed", "-3"], "--seed"),
