@@ -133,6 +133,29 @@ def _strs(value: Any) -> list[str] | None:
 # ----------------------------------------------------------------------------- reading
 
 
+def schema_of(path: str | Path) -> str:
+    """The schema of an lmpc artifact (``lmpc.plan``, ...).
+
+    Raises :class:`ArtifactError` for a missing, unreadable (truncated, not
+    HDF5) or foreign file (no lmpc schema attribute).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ArtifactError(f"{path}: file not found")
+    if path.is_dir():
+        raise ArtifactError(f"{path}: is a directory, expected an HDF5 file")
+    try:
+        with h5py.File(path, "r") as f:
+            found = f.attrs.get("schema")
+    except OSError:
+        raise ArtifactError(f"{path}: not a readable HDF5 file (truncated or not HDF5)") from None
+    if isinstance(found, bytes):
+        found = found.decode()
+    if found is None or not str(found).startswith("lmpc."):
+        raise ArtifactError(f"{path}: not an lmpc artifact (no lmpc schema attribute)")
+    return str(found)
+
+
 def open_artifact(path: str | Path, schema: str) -> h5py.File:
     """Open an artifact for reading after checking it is one of ours, of ``schema``.
 

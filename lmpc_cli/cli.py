@@ -203,22 +203,13 @@ def plot(
     from . import plots
 
     def go():
-        import h5py
-
-        try:
-            with h5py.File(artifact, "r") as f:
-                schema = f.attrs.get("schema")
-        except (OSError, FileNotFoundError):
-            art.open_artifact(artifact, art.PLAN)  # raises the precise message
-            raise
-        schema = schema.decode() if isinstance(schema, bytes) else schema
+        schema = art.schema_of(artifact)
         if schema == art.PLAN:
             art.read_plan(artifact)
             return plots.plot_plan(artifact, out, pdf=pdf)
         if schema == art.FLIGHT:
             art.read_flight(artifact)
             return plots.plot_flight(artifact, out, plan_path=plan, pdf=pdf)
-        art.open_artifact(artifact, art.PLAN)
         raise LmpcError(f"{artifact}: lmpc plot draws plans and flights, not {schema}")
 
     paths = _run(go)

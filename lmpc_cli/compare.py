@@ -473,8 +473,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = a.config
         if a.trajectory is not None:
             config = write_variant(a.config, a.out / "config.yaml", trajectory=json.loads(a.trajectory))
-        summary = run_compare(config, a.out, trials=a.trials, controllers=a.controllers.split(","),
-                              plant=a.plant, log=lambda s: print(s, flush=True), plot=not a.no_plot)
+        run_compare(config, a.out, trials=a.trials, controllers=a.controllers.split(","),
+                    plant=a.plant, log=lambda s: print(s, flush=True), plot=not a.no_plot)
     except (LmpcError, json.JSONDecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

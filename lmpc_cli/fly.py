@@ -203,12 +203,11 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
         stop.close()
     wall = time.perf_counter() - wall0
     sl = slice(0, k_done)
-    is_sim = not str(getattr(plant, "name", "sim")).startswith("udp")
     return Flight(
         plan_sha256=plan_sha256, plant=getattr(plant, "name", opts.plant), controller=opts.controller,
         solver=solver, seed=opts.seed, trial=opts.trial, status=status, status_reason=reason,
         t=plan.t[sl].copy(), x=X[sl], u=U[sl], x_ref=tracker.x_ref[sl].copy(), u_ref=tracker.u_ref[sl].copy(),
-        x_true=Xt[sl] if is_sim else None, solve_s=solve_s[sl], iterations=iters[sl], step_s=step_s[sl],
+        x_true=Xt[sl], solve_s=solve_s[sl], iterations=iters[sl], step_s=step_s[sl],
         deadline_miss=np.zeros(k_done, dtype=bool), converged=conv[sl], config_yaml=cfg.to_yaml(),
         model=plan.model, extra={"ideal": bool(opts.ideal), "wall_time_s": wall,
                                  "realtime_factor": (k_done * Ts) / wall if wall > 0 else float("inf")})

@@ -119,6 +119,7 @@ def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None
     cfg = config_of(flight_path, fl.config_yaml)
     model, Ts, K = fl.model, cfg.controller.Ts, fl.t.size
     key = trajectory_key(cfg, K)
+    flight_sha = art.sha256(flight_path)
     Ad, Bd, Gd = learn.discretize(model.A, model.B, model.G, Ts)
     lc = cfg.learning
     if prior is not None:
@@ -130,7 +131,7 @@ def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None
                                 "another trajectory length")
         if pr.trajectory_key and pr.trajectory_key != key:
             raise ArtifactError(f"{prior}: prior was learned on another trajectory than {flight_path}")
-        if pr.flight_sha256 == art.sha256(flight_path):
+        if pr.flight_sha256 == flight_sha:
             raise ArtifactError(f"{prior}: already contains {flight_path}; learning it twice would "
                                 "double-count the trial")
         v_m, P_m = learn.kalman_trial(pr.v_mean, pr.v_var, fl.x, fl.u, Ad, Bd, Gd, lc.Q_KF, lc.R_KF,
@@ -145,7 +146,7 @@ def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None
     if K >= 2:
         v_fit[-1] = v_m[-2]
     eta_v = learn.fit_disturbance(v_fit, Ts, lc.T_v, lc.r, cfg.basis.s, cfg.basis.lam)
-    lr = art.Learned(trial=trial, T_v=lc.T_v, r=lc.r, flight_sha256=art.sha256(flight_path), G=model.G,
+    lr = art.Learned(trial=trial, T_v=lc.T_v, r=lc.r, flight_sha256=flight_sha, G=model.G,
                      v_mean=v_m, v_var=P_m, eta_v=eta_v, s=cfg.basis.s, lam=cfg.basis.lam, Ts=Ts,
                      model_fingerprint=model.fingerprint(), config_yaml=cfg.to_yaml(), trajectory_key=key)
     art.write_learned(out, lr)
@@ -224,14 +225,7 @@ def summary_markdown(summary: dict) -> str:
 def describe(path: str | Path) -> dict:
     """Key facts of any lmpc artifact (for ``lmpc info``)."""
     path = Path(path)
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            schema = f.attrs.get("schema")
-    except OSError:
-        raise ArtifactError(f"{path}: not a readable HDF5 file (truncated or not HDF5)") from None
-    schema = schema.decode() if isinstance(schema, bytes) else schema
+    schema = art.schema_of(path)
     if schema == art.PLAN:
         p = art.read_plan(path)
         out = {"schema": schema, "model": p.model.name, "n": p.model.n, "m": p.model.m, "N": p.N,
@@ -259,7 +253,6 @@ def describe(path: str | Path) -> dict:
         return {"schema": schema, "trial": lr.trial, "T_v": lr.T_v, "r": lr.r, "K": lr.v_mean.shape[0],
                 "N_v": lr.eta_v.shape[0], "nv": lr.G.shape[1],
                 "v_mean_abs_max": float(np.max(np.abs(lr.v_mean)))}
-    art.open_artifact(path, art.PLAN)  # raises the right message for foreign files
     raise ArtifactError(f"{path}: unknown schema {schema!r}")
 
 

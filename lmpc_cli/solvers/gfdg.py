@@ -530,7 +530,6 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
     val = np.zeros(nw)
     Lc = np.empty((nw, nw))
     r0 = np.empty(nw)
-    r1 = np.empty(nw)
     q0 = np.empty(nw)
     q1 = np.empty(nw)
     qW = np.empty(nw)
