@@ -163,22 +163,11 @@ def open_artifact(path: str | Path, schema: str) -> h5py.File:
     truncated, foreign (no lmpc schema), another schema, or a newer version.
     """
     path = Path(path)
-    if not path.exists():
-        raise ArtifactError(f"{path}: file not found")
-    if path.is_dir():
-        raise ArtifactError(f"{path}: is a directory, expected an HDF5 file")
+    found = schema_of(path)  # missing, unreadable or foreign files
+    if found != schema:
+        raise ArtifactError(f"{path}: is an {found} file, expected {schema}")
+    f = h5py.File(path, "r")
     try:
-        f = h5py.File(path, "r")
-    except OSError:
-        raise ArtifactError(f"{path}: not a readable HDF5 file (truncated or not HDF5)") from None
-    try:
-        found = f.attrs.get("schema")
-        if isinstance(found, bytes):
-            found = found.decode()
-        if found is None or not str(found).startswith("lmpc."):
-            raise ArtifactError(f"{path}: not an lmpc artifact (no lmpc schema attribute)")
-        if found != schema:
-            raise ArtifactError(f"{path}: is an {found} file, expected {schema}")
         version = int(f.attrs.get("schema_version", -1))
         if version > SCHEMA_VERSION:
             raise ArtifactError(f"{path}: schema version {version} is newer than this lmpc "

@@ -435,7 +435,7 @@ def make_controller(name: str, plan: Plan, cfg, **opts: Any):
 
 
 def make_baseline(name: str, plan: Plan, cfg, **opts: Any):
-    """A baseline (``dmpc``, ``dmpc-osqp`` or ``lqr``) for ``plan``: what :func:`lmpc_cli.fly.make_controller` calls."""
+    """A baseline (``dmpc``, ``dmpc-osqp`` or ``lqr``) for ``plan``, refusing ``pmpc``."""
     if name not in ("dmpc", "dmpc-osqp", "lqr"):
         raise ConfigError(f"controller: expected a baseline (dmpc, dmpc-osqp, lqr), got {name!r}")
     return make_controller(name, plan, cfg, **opts)

@@ -29,40 +29,20 @@ import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
-import scipy.linalg
 
 from . import problem
+from .config import PAPER_Q, PAPER_R
 from .errors import ConfigError
+from .learn import discretize
 from .models import LinearModel
 from .solvers import SOLVERS, make_solver
 
 #: Section VI-C tuning
-Q_PAPER = np.diag([200.0, 200, 30, 10, 10, 10, 40, 40, 10, 10, 10, 5])
-R_PAPER = 1e-3 * np.diag([1.7, 0.85, 15, 1.7, 0.85, 15, 1.7, 0.85, 15])
+Q_PAPER = np.diag(PAPER_Q).astype(float)  # Section VI-C
+R_PAPER = np.diag(PAPER_R)
 
 #: typical offset of each Flying Platform state (m, m/s, rad, rad/s) for the random draws
 _STATE_SCALE = np.array([1.0, 1, 1, 1, 1, 1, 0.3, 0.3, 0.3, 1, 1, 1])
-
-
-def zoh(model: LinearModel, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    r"""Exact zero-order-hold discretization of dx/dt = A x + B u.
-
-    .. math:: \exp\left(\begin{bmatrix}A & B\\ 0 & 0\end{bmatrix} T_s\right)
-              = \begin{bmatrix}A_d & B_d\\ 0 & I\end{bmatrix}
-
-    Parameters
-    ----------
-    Ts : float, sampling time, s
-
-    Returns
-    -------
-    A_d : (n, n), B_d : (n, m)
-    """
-    n, m = model.n, model.m
-    Mz = np.zeros((n + m, n + m))
-    Mz[:n, :n], Mz[:n, n:] = model.A, model.B
-    E = scipy.linalg.expm(Mz * Ts)
-    return E[:n, :n], E[:n, n:]
 
 
 def _stats(ns: Sequence[int]) -> dict[str, Any]:
@@ -195,7 +175,7 @@ def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
     def feasible(x0: np.ndarray) -> bool:
         return gf.solve(problem.stage_data(qp, x0)).status == "optimal"
 
-    Ad, Bd = zoh(model, Ts)
+    Ad, Bd, _ = discretize(model.A, model.B, model.G, Ts)
     x0s = _draw_states(rng, n_closed, qp, feasible)
     xc = _draw_states(rng, n_cold, qp, feasible)
     perf = time.perf_counter_ns

@@ -19,10 +19,10 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from . import baselines
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .errors import ConfigError, RunTimeFailure
-from .track import Tracker
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +72,7 @@ def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
     raise ConfigError(f"--plant: expected 'sim' or 'linear', got {opts.plant!r}")
 
 
-CONTROLLERS = ("pmpc", "dmpc", "dmpc-osqp", "lqr")
+CONTROLLERS = baselines.CONTROLLERS
 
 
 @contextlib.contextmanager
@@ -114,15 +114,10 @@ def make_controller(name: str, plan: Plan, cfg: ExperimentConfig, solver: str | 
     controller offers ``step(k, x0)`` returning an object with ``u0``,
     ``iterations`` and ``converged``, and the plan's ``x_ref``, ``u_ref``.
     """
-    ctrl = cfg.controller
-    if name == "pmpc":
-        return Tracker(plan, ctrl.Q, ctrl.R, solver=solver or ctrl.solver, tol=ctrl.tol,
-                       max_iter=ctrl.max_iter)
-    if name in ("dmpc", "dmpc-osqp", "lqr"):
-        from . import baselines
-
-        return baselines.make_baseline(name, plan, cfg)
-    raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+    if name not in CONTROLLERS:
+        raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+    opts = {"solver": solver} if name == "pmpc" and solver else {}
+    return baselines.make_controller(name, plan, cfg, **opts)
 
 
 def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,

@@ -46,30 +46,15 @@ import time
 from typing import Callable
 
 import numpy as np
-import scipy.linalg
 
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .fly import FlyOptions, make_controller, signal_reason, signals_as_flag
+from .learn import discretize
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
 
 #: disarm commands sent at the end of a flight (a lost one would leave the vehicle to its failsafe)
 DISARM_REPEAT = 3
-
-
-def discretize(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    r"""Zero-order-hold discretization used by the state predictor.
-
-    .. math:: \begin{bmatrix} A_d & B_d \\ 0 & I \end{bmatrix}
-              = \exp\left(\begin{bmatrix} A & B \\ 0 & 0 \end{bmatrix} T_s\right)
-
-    A : (n, n) 1/s; B : (n, m); Ts : s. Returns Ad (n, n), Bd (n, m).
-    """
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = scipy.linalg.expm(M * Ts)
-    return E[:n, :n], E[:n, n:]
 
 
 def tick_phase(arrivals: np.ndarray, Ts: float) -> float:
@@ -159,7 +144,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     tracker.step(0, plan.x[0])  # warm-up: JIT compilation and caches, off the clock
     if hasattr(tracker, "reset"):
         tracker.reset()
-    Ad, Bd = discretize(model.A, model.B, Ts)
+    Ad, Bd, _ = discretize(model.A, model.B, model.G, Ts)  # the state predictor
     names = model.state_names
     pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
     tilt = [names.index(c) for c in ("roll", "pitch")] if {"roll", "pitch"} <= set(names) else []

@@ -10,6 +10,23 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
 
+@pytest.fixture(scope="module")
+def model():
+    """The Flying Platform's hover linearization (12 states, 9 inputs)."""
+    from lmpc_cli import vehicle
+
+    return vehicle.default_model()
+
+
+@pytest.fixture(scope="module")
+def qp(model):
+    """The problem (28) for the Flying Platform with the paper's s, lambda, Q and R."""
+    from lmpc_cli import problem
+    from lmpc_cli.bench import Q_PAPER, R_PAPER
+
+    return problem.build(model, problem.make_basis(5, 5.0), Q_PAPER, R_PAPER)
+
+
 @pytest.fixture
 def circle_config() -> Path:
     return CONFIGS / "circle.yaml"

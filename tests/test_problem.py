@@ -5,20 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lmpc_cli import basis, problem, vehicle
+from lmpc_cli import basis, problem
 from lmpc_cli.bench import Q_PAPER, R_PAPER
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.models import make_model
-
-
-@pytest.fixture(scope="module")
-def model():
-    return vehicle.default_model()
-
-
-@pytest.fixture(scope="module")
-def qp(model):
-    return problem.build(model, problem.make_basis(5, 5.0), Q_PAPER, R_PAPER)
 
 
 @pytest.mark.parametrize("dt", [0.01, 0.05, 0.37])

@@ -13,22 +13,12 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from lmpc_cli import basis, problem, vehicle
+from lmpc_cli import basis, problem
 from lmpc_cli.bench import Q_PAPER, R_PAPER, _STATE_SCALE
 from lmpc_cli.errors import ConfigError, RunTimeFailure
 from lmpc_cli.models import make_model
 from lmpc_cli.solvers import make_solver
 from lmpc_cli.solvers.gfdg import GFDGSolver
-
-
-@pytest.fixture(scope="module")
-def model():
-    return vehicle.default_model()
-
-
-@pytest.fixture(scope="module")
-def qp(model):
-    return problem.build(model, problem.make_basis(5, 5.0), Q_PAPER, R_PAPER)
 
 
 @pytest.fixture(scope="module")

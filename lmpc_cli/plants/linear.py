@@ -8,9 +8,9 @@ constant additive disturbance ``v`` entering through G, eq. (29).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from ..errors import RunTimeFailure
+from ..learn import discretize
 from ..models import LinearModel
 
 
@@ -29,12 +29,7 @@ class LinearPlant:
     def __init__(self, model: LinearModel, Ts: float, noise_std: float | np.ndarray = 0.0,
                  v: np.ndarray | None = None, seed: int = 0):
         n, m, nv = model.n, model.m, model.nv
-        M = np.zeros((n + m + nv, n + m + nv))
-        M[:n, :n] = model.A
-        M[:n, n:n + m] = model.B
-        M[:n, n + m:] = model.G
-        E = scipy.linalg.expm(M * Ts)
-        self.Ad, self.Bd, self.Gd = E[:n, :n], E[:n, n:n + m], E[:n, n + m:]
+        self.Ad, self.Bd, self.Gd = discretize(model.A, model.B, model.G, Ts)
         self.model, self.Ts = model, Ts
         self.noise_std = np.broadcast_to(np.asarray(noise_std, dtype=float), (n,)).copy()
         self.v = np.zeros(nv) if v is None else np.asarray(v, dtype=float)
