@@ -27,8 +27,13 @@ protocol of ``docs/protocol.md`` and paced by the monotonic clock
    counters) go to the flight's ``extra``, written as root attributes.
 
 Safety (abort = stop commanding, send a disarm, return the log with status
-``aborted`` and the reason): no fresh state for
-``cfg.safety.state_timeout_periods`` periods; the estimate leaves the box
+``aborted`` and the reason): no fresh state at
+``cfg.safety.state_timeout_periods`` consecutive ticks of the loop (the
+newest state then arrived at least that many periods before: states arrive
+half a period before the tick that reads them). Ticks the loop skipped after
+a late wake-up do not count: a stall of the controller's own process is not
+a silent link, since the states sent meanwhile wait in the socket and are
+read at the next tick; the estimate leaves the box
 ``box_min``/``box_max`` or tilts beyond ``max_tilt``; the solver fails
 ``max_nonconverged`` times in a row; the vehicle reports it disarmed itself;
 Ctrl-C or SIGTERM (caught as a flag and acted on at the next tick, when the
@@ -148,7 +153,6 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     names = model.state_names
     pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
     tilt = [names.index(c) for c in ("roll", "pitch")] if {"roll", "pitch"} <= set(names) else []
-    timeout_s = safety.state_timeout_periods * Ts
 
     X = np.full((K, n), np.nan)
     U = np.full((K, m), np.nan)
@@ -159,7 +163,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     fresh = np.zeros(K, dtype=bool)
     ran = np.zeros(K, dtype=bool)  # the step was computed (not skipped after a late wake-up)
     status, reason = "completed", ""
-    k_done, consecutive, vehicle_armed, failsafe_states = 0, 0, False, 0
+    k_done, consecutive, vehicle_armed, failsafe_states, silent = 0, 0, False, 0, 0
     perf = time.perf_counter
     own = vehicle is None
     vehicle = vehicle if vehicle is not None else UdpVehicle(url, n, m, Ts)
@@ -217,13 +221,15 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                         status, reason = "aborted", f"the vehicle disarmed itself at t = {t_k:.2f} s"
                         break
                     failsafe_states += st.failsafe
+                    silent = 0
                 else:
                     x_est = Ad @ x_est + Bd @ u_prev
+                    silent += 1
                 age = wake - vehicle.latest_time
-                if age > timeout_s:
+                if silent >= safety.state_timeout_periods:
                     status, reason = "aborted", (
-                        f"no fresh state from the vehicle for {age / Ts:.1f} periods (timeout "
-                        f"{safety.state_timeout_periods}) at t = {t_k:.2f} s")
+                        f"no fresh state from the vehicle at {silent} consecutive ticks (the newest is "
+                        f"{age / Ts:.1f} periods old) at t = {t_k:.2f} s")
                     break
                 ts = perf()
                 res = tracker.step(k, x_est)
@@ -300,7 +306,8 @@ def _figures(late: np.ndarray, step_s: np.ndarray, solve_s: np.ndarray, miss: np
         return float(np.percentile(a, p)) if a.size else 0.0
 
     return {
-        "deadline_misses": int(np.sum(miss)), "late_wakeups": int(np.sum(late >= Ts)),
+        "deadline_misses": int(np.sum(miss)), "deadline_misses_overrun": int(np.sum(miss[ran])),
+        "late_wakeups": int(np.sum(late >= Ts)),
         "steps_skipped": int(ran.size - np.sum(ran)),
         "jitter_median_s": q(late, 50), "jitter_p99_s": q(late, 99),
         "jitter_max_s": float(np.max(late)) if late.size else 0.0,

@@ -13,8 +13,11 @@ otherwise) in real time and speaks the wire protocol of ``docs/protocol.md``
   integration;
 * an armed command is applied the moment it arrives (the plant is integrated
   up to the arrival with the previous one) and held until the next;
-* failsafe: after ``failsafe_periods`` periods without a valid command the
-  vehicle holds the hover trim (zero deviation) and reports FAILSAFE; after
+* failsafe: after ``failsafe_periods`` periods without a valid command (and
+  at least that many of its own ticks since the last one: a stall of this
+  process, when the commands sent meanwhile are read at once, is not a silent
+  link) the vehicle holds the hover trim (zero deviation) and reports
+  FAILSAFE; after
   ``disarm_after_s`` without one, or on a disarm command, the session ends:
   motors off, integration and the state stream stop;
 * seeded injection of loss, delay and jitter on its outgoing states (and, with
@@ -180,6 +183,7 @@ class VehicleEndpoint:
     def __init__(self, plant, n: int, m: int, Ts: float, failsafe_periods: int = 3,
                  disarm_after_s: float = 0.5):
         self.plant, self.n, self.m, self.Ts = plant, n, m, Ts
+        self.failsafe_periods = failsafe_periods
         self.failsafe_s = failsafe_periods * Ts
         self.disarm_after_s = disarm_after_s
         self.filter = SequenceFilter(2.0 * Ts)
@@ -190,6 +194,7 @@ class VehicleEndpoint:
         self.seq = 0
         self._t_int = 0.0          # plant integrated up to this time (perf_counter s)
         self._last_cmd = 0.0
+        self._ticks_since_cmd = 0  # ticks this endpoint ran since the last valid command
         self._announce: tuple[str, int] | None = None
         self._sent = np.zeros((512, 2))  # (seq, time) of recent states, for the latency
         self.received: Counter = Counter()
@@ -278,6 +283,7 @@ class VehicleEndpoint:
             return
         self.u = msg.values
         self._last_cmd = now
+        self._ticks_since_cmd = 0
         self.mode = ARMED
 
     def on_tick(self, now: float) -> list[tuple[bytes, tuple[str, int], bool]]:
@@ -286,11 +292,13 @@ class VehicleEndpoint:
         try:
             if self.mode in (ARMED, FAILSAFE):
                 age = now - self._last_cmd
+                self._ticks_since_cmd += 1
                 if age > self.disarm_after_s:
                     self._integrate_to(self._last_cmd + self.disarm_after_s)
                     self._end("command timeout")
                 else:
-                    if self.mode == ARMED and age > self.failsafe_s:
+                    if (self.mode == ARMED and age > self.failsafe_s
+                            and self._ticks_since_cmd >= self.failsafe_periods):
                         self._integrate_to(self._last_cmd + self.failsafe_s)
                         self.u = np.zeros(self.m)  # hover trim
                         self.mode = FAILSAFE

@@ -6,14 +6,20 @@ of each side in-process; then flights of a short circle (2 s circle, 0.5 s
 lead-in and lead-out) through the link against ``python -m lmpc_cli.sitl``
 in a separate process. Every socket is on 127.0.0.1; every wait is bounded.
 
-Timing on the shared 2-core test machine is noisy: any process, even under
-SCHED_FIFO, is sometimes descheduled for 50-100 ms. So deadline misses are
-judged against a canary process running a bare 100 Hz sleep loop during the
-same flight, and the flights give both sides 20 periods (0.2 s) of tolerance
-instead of the default 3: the controller's state timeout and the vehicle's
-command failsafe. (With the default failsafe, 50 ms of controller silence
-puts the disturbed vehicle on its hover trim, an upset that costs several
-times the tracking error: a property of the vehicle, not of the link.)
+Timing on the shared 2-core test machine is noisy: its host stalls the
+virtual machine, mostly both CPUs at once, sometimes one alone, for 10-100 ms,
+several times a second (even a process under SCHED_FIFO, even a spinning
+one). So deadline misses are judged against a canary process running a bare
+100 Hz sleep loop during the same flight. The default safety rules (3 ticks
+of the controller without a fresh state; 3 periods and 3 ticks of the
+vehicle without a command) are tested deterministically with a scripted
+vehicle and the vehicle's endpoint directly; the flights through real
+sockets give both sides 20 periods (0.2 s) instead, because one CPU of this
+machine alone can stall the vehicle's process for longer than 3 periods
+while the controller runs: a silent vehicle, which the default rightly
+aborts on. (And with the default failsafe, such a silence puts the disturbed
+vehicle on its hover trim, an upset that costs several times the tracking
+error: a property of the vehicle, not of the link.)
 """
 
 from __future__ import annotations
@@ -450,6 +456,120 @@ def test_bad_url_or_controller_is_a_config_error(short):
 
 
 # ----------------------------------------------------------------------------- flights against a SITL process
+
+
+class _ScriptedVehicle:
+    """A vehicle object for :func:`realtime.fly_udp` (the interface of :class:`UdpVehicle`) that
+    answers every poll at once with a fresh armed state, the plan's reference at that tick,
+    except where the script says otherwise. Deterministic: no sockets, no second process.
+
+    stall : {poll number: seconds} sleep inside that poll (the controller's process was not
+        scheduled) before answering; silent : poll numbers answered with no state (a datagram
+        that never came).
+    """
+
+    def __init__(self, plan, stall=None, silent=()):
+        self.plan, self.stall, self.silent = plan, dict(stall or {}), set(silent)
+        self.polls, self.commands, self.disarms = 0, 0, 0
+        self.latest, self.latest_time = None, -float("inf")
+        self.dropped, self.peer_dims, self._seq = {}, None, 0
+        self._session = False
+
+    def _state(self, armed: bool):
+        self._seq += 1
+        k = min(max(self.commands - 1, 0), self.plan.t.size - 1)
+        msg = link.Message(MsgType.STATE, self._seq, 1, time.perf_counter(), FLAG_ARMED if armed else 0,
+                           N, M, self.plan.x[k].copy())
+        self.latest, self.latest_time = msg, time.perf_counter()
+        return msg
+
+    def send_heartbeat(self, x_init=None):
+        self._session = True
+
+    def wait(self, timeout):
+        return self._session
+
+    def poll(self):
+        if not self.commands:  # handshake
+            return self._state(armed=False)
+        self.polls += 1
+        if self.polls in self.stall:
+            time.sleep(self.stall[self.polls])
+        return None if self.polls in self.silent else self._state(armed=True)
+
+    def send_command(self, u, armed=True):
+        if armed:
+            self.commands += 1
+        else:
+            self.disarms += 1
+
+    def stats(self):
+        return {"received": {"state": self._seq}, "dropped": {}, "sent": {"command": self.commands},
+                "missing": 0, "superseded": 0, "send_errors": 0}
+
+    def close(self):
+        pass
+
+
+def _default_safety(cfg):
+    import dataclasses
+
+    return dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, state_timeout_periods=3))
+
+
+def test_a_stall_of_the_controller_itself_is_not_a_silent_link(short):
+    """The default timeout of 3 periods is counted on the loop's own ticks too: a 100 ms stall
+    of the controller's process (here: inside a poll) after which the first poll holds nothing
+    fresh (the vehicle's host stalled with it) is bridged by the model's prediction; the steps
+    the stall swallowed are logged as deadline misses, and the flight completes."""
+    _, cfg, plan = short
+    v = _ScriptedVehicle(plan, stall={50: 0.1}, silent={51})
+    fl = realtime.fly_udp(plan, "d" * 64, _default_safety(cfg), FlyOptions(seed=1), "udp://127.0.0.1:9",
+                          vehicle=v)
+    assert fl.status == "completed", fl.status_reason
+    assert fl.t.size == plan.t.size and v.disarms == realtime.DISARM_REPEAT
+    assert fl.extra["steps_skipped"] >= 9 and fl.extra["late_wakeups"] >= 1
+    assert fl.extra["deadline_misses"] >= fl.extra["steps_skipped"]
+    assert fl.extra["states_predicted"] >= 1 and fl.extra["deadline_misses_overrun"] <= fl.extra["deadline_misses"]
+
+
+@pytest.mark.parametrize("stall", [0.0, 0.1])
+def test_a_vehicle_silent_for_three_ticks_aborts_the_flight(short, stall):
+    """Three polls in a row with nothing fresh, the loop running (after a stall of its own, or
+    not): aborted at the third, 'no fresh state', the vehicle told (disarm)."""
+    _, cfg, plan = short
+    v = _ScriptedVehicle(plan, stall={40: stall}, silent={40, 41, 42})
+    fl = realtime.fly_udp(plan, "e" * 64, _default_safety(cfg), FlyOptions(seed=1), "udp://127.0.0.1:9",
+                          vehicle=v)
+    assert fl.status == "aborted" and "no fresh state" in fl.status_reason, fl.status_reason
+    assert v.polls == 42 and v.disarms == realtime.DISARM_REPEAT
+    assert fl.t.size < plan.t.size and np.all(np.isfinite(fl.x))
+
+
+def test_the_vehicle_failsafe_counts_its_own_ticks(short):
+    """After a stall of the vehicle's process (no tick for 60 ms, no command read), its first
+    tick holds the last command; only after 3 of its own ticks with no command does it fall
+    back to the hover trim (FAILSAFE), and the next command re-arms it."""
+    _, cfg, _ = short
+    ep = sitl.VehicleEndpoint(sitl.make_vehicle(cfg, ideal=True), N, M, cfg.controller.Ts, failsafe_periods=3)
+    peer = (LOCAL, 40000)
+    t0, Ts = 100.0, cfg.controller.Ts
+    ep.on_datagram(pack_heartbeat(1, t0, N, M), peer, t0, arrival=t0)
+    u = np.full(M, 0.01)
+    ep.on_datagram(pack_command(2, t0, u, N, armed=True), peer, t0, arrival=t0)
+    assert ep.mode == sitl.ARMED
+    ep.on_tick(t0 + 0.06)  # the first tick after the stall: 6 periods on the clock, 1 tick
+    assert ep.mode == sitl.ARMED and np.array_equal(ep.u, u)
+    ep.on_tick(t0 + 0.06 + Ts)
+    assert ep.mode == sitl.ARMED
+    ep.on_tick(t0 + 0.06 + 2 * Ts)  # the third tick without a command
+    assert ep.mode == sitl.FAILSAFE and not np.any(ep.u) and ep.failsafe_events == 1
+    ep.on_datagram(pack_command(3, t0 + 0.09, u, N, armed=True), peer, t0 + 0.09, arrival=t0 + 0.09)
+    assert ep.mode == sitl.ARMED
+    # no stall: 3 periods and 3 ticks without a command, as before
+    for j in range(1, 4):
+        ep.on_tick(t0 + 0.09 + j * 1.05 * Ts)
+    assert ep.mode == sitl.FAILSAFE and ep.failsafe_events == 2
 
 
 @contextlib.contextmanager
