@@ -31,20 +31,9 @@ import numpy as np
 from lmpc_cli import artifacts as art
 from lmpc_cli.config import write_config_variant
 from lmpc_cli.fly import tracking_errors
+from lmpc_cli.realtime import canary
 
 LMPC = [sys.executable, "-c", "from lmpc_cli.cli import entry; entry()"]
-
-CANARY = """
-import sys, time
-T, n, late = 0.01, int(float(sys.argv[1]) / 0.01), 0
-t0 = time.perf_counter()
-for k in range(1, n + 1):
-    d = t0 + k * T
-    time.sleep(max(0.0, d - time.perf_counter()))
-    late += time.perf_counter() - d > T
-print(late / n, flush=True)
-"""
-
 
 def _pinned(cpu: int | None):
     """A preexec_fn putting the child on one CPU (None: no pinning)."""
@@ -70,14 +59,15 @@ def one_flight(plan_path: Path, config: Path, seed: int, out: Path, extra: list[
     sitl, url = _start_sitl(config, seed, extra, cpu)
     plan = art.read_plan(plan_path)
     duration = plan.t.size * plan.Ts + 2.0
-    canary = subprocess.Popen([sys.executable, "-c", CANARY, str(duration)], stdout=subprocess.PIPE, text=True)
     try:
-        r = subprocess.run([*LMPC, "fly", str(plan_path), "--plant", url, "-o", str(out), "--seed", str(seed),
-                            "-q", *fly_extra], capture_output=True, text=True, preexec_fn=_pinned(cpu))
+        with canary(duration, plan.Ts) as host:
+            r = subprocess.run([*LMPC, "fly", str(plan_path), "--plant", url, "-o", str(out), "--seed",
+                                str(seed), "-q", *fly_extra], capture_output=True, text=True,
+                               preexec_fn=_pinned(cpu))
     finally:
         sitl.terminate()
         sitl_out, _ = sitl.communicate(timeout=10)
-        late = float(canary.communicate(timeout=duration + 10)[0] or "nan")
+    late = host["late"]
     fl = art.read_flight(out)
     e = tracking_errors(fl)
     x = fl.extra

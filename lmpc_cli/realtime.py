@@ -47,6 +47,8 @@ import contextlib
 import gc
 import json
 import math
+import subprocess
+import sys
 import time
 from typing import Callable
 
@@ -60,6 +62,43 @@ from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_r
 
 #: disarm commands sent at the end of a flight (a lost one would leave the vehicle to its failsafe)
 DISARM_REPEAT = 3
+
+
+#: a bare sleep loop: argv duration, period (s); prints the fraction of wake-ups a period late
+_CANARY = """
+import sys, time
+D, T = float(sys.argv[1]), float(sys.argv[2])
+n, late = max(1, int(D / T)), 0
+t0 = time.perf_counter()
+for k in range(1, n + 1):
+    d = t0 + k * T
+    time.sleep(max(0.0, d - time.perf_counter()))
+    late += time.perf_counter() - d > T
+print(late / n, flush=True)
+"""
+
+
+@contextlib.contextmanager
+def canary(duration: float, Ts: float = 0.01):
+    """A bare sleep loop at 1/Ts in its own process, for ``duration`` s, beside a flight.
+
+    Yields a dict that holds, once the block is left, ``late``: the fraction of
+    the loop's wake-ups more than a period late (1.0 if it failed). A loop that
+    computes nothing misses only what the host denies it, so this is the share
+    of deadline misses the host, not the controller, causes.
+    """
+    p = subprocess.Popen([sys.executable, "-c", _CANARY, str(duration), str(Ts)], stdout=subprocess.PIPE,
+                         text=True)
+    out: dict = {}
+    try:
+        yield out
+    finally:
+        try:
+            out["late"] = float(p.communicate(timeout=duration + 10)[0])
+        except (subprocess.TimeoutExpired, ValueError):
+            p.kill()
+            p.communicate()
+            out["late"] = 1.0
 
 
 def tick_phase(arrivals: np.ndarray, Ts: float) -> float:

@@ -597,35 +597,6 @@ def _sitl_process(config: Path, *args: str):
         stats["returncode"] = p.returncode
 
 
-_CANARY = """
-import sys, time
-T, n, late = 0.01, int(float(sys.argv[1]) / 0.01), 0
-t0 = time.perf_counter()
-for k in range(1, n + 1):
-    d = t0 + k * T
-    time.sleep(max(0.0, d - time.perf_counter()))
-    late += time.perf_counter() - d > T
-print(late / n, flush=True)
-"""
-
-
-@contextlib.contextmanager
-def _canary(duration: float):
-    """A bare 100 Hz sleep loop in its own process; yields a dict with 'late', the fraction of
-    its wake-ups more than a period late: what this machine does to a loop that does nothing."""
-    p = subprocess.Popen([sys.executable, "-c", _CANARY, str(duration)], stdout=subprocess.PIPE, text=True)
-    out: dict = {}
-    try:
-        yield out
-    finally:
-        try:
-            out["late"] = float(p.communicate(timeout=duration + 10)[0])
-        except (subprocess.TimeoutExpired, ValueError):
-            p.kill()
-            p.communicate()
-            out["late"] = 1.0
-
-
 def _garbage_sender(targets, stop: threading.Event) -> threading.Thread:
     """Every 50 ms one malformed datagram to each target, from a socket of its own."""
     kinds = [b"", b"noise" * 9, GOOD[:-1] + b"\x00", b"XMPC" + GOOD[4:], _poke(GOOD, 4, "<B", 9)]
@@ -658,7 +629,7 @@ def test_circle_through_the_link_tracks_like_the_in_process_flight(short, tmp_pa
             stop = threading.Event()
             th = _garbage_sender([v.local_address, (LOCAL, port)], stop)
             try:
-                with _canary(plan.t.size * plan.Ts + 1.0) as canary:
+                with realtime.canary(plan.t.size * plan.Ts + 1.0) as canary:
                     fl = realtime.fly_udp(plan, "a" * 64, cfg, FlyOptions(seed=seed), url, vehicle=v)
             finally:
                 stop.set()
