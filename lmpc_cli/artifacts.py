@@ -187,18 +187,22 @@ def _group(f: h5py.File, name: str, path: Path) -> h5py.Group:
 
 
 def _get(f: h5py.Group, name: str, path: Path, shape: tuple | None = None) -> np.ndarray:
+    """Dataset ``name`` of group ``f``, checked against ``shape`` (None: any size).
+
+    Errors name the dataset by its path in the file (``desired/x``)."""
+    full = f"{f.name.rstrip('/')}/{name}".lstrip("/")
     if name not in f:
-        raise ArtifactError(f"{path}: missing dataset {name!r}")
+        raise ArtifactError(f"{path}: missing dataset {full!r}")
     try:
         arr = f[name][()]
     except (OSError, KeyError, TypeError):
-        raise ArtifactError(f"{path}: dataset {name!r} is unreadable (truncated file?)") from None
+        raise ArtifactError(f"{path}: dataset {full!r} is unreadable (truncated file?)") from None
     arr = np.asarray(arr)
     if shape is not None:
         ok = arr.ndim == len(shape) and all(e is None or e == a for e, a in zip(shape, arr.shape))
         if not ok:
-            raise ArtifactError(f"{path}: dataset {name!r} has shape {arr.shape}, expected "
-                                f"{tuple('*' if e is None else e for e in shape)}")
+            want = ", ".join("*" if e is None else str(e) for e in shape)
+            raise ArtifactError(f"{path}: dataset {full!r} has shape {arr.shape}, expected ({want})")
     return arr
 
 
@@ -348,6 +352,11 @@ class Flight:
     @property
     def n_nonconverged(self) -> int:
         return int(np.sum(~self.converged))
+
+    @property
+    def x_flown(self) -> np.ndarray:
+        """(K, n) the states flown: ``x_true`` when recorded (simulated plants), else the estimate ``x``."""
+        return self.x_true if self.x_true is not None else self.x
 
 
 def write_flight(path: str | Path, fl: Flight, model: LinearModel) -> None:

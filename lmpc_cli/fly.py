@@ -218,7 +218,7 @@ def tracking_errors(fl: Flight, plan: Plan | None = None) -> dict:
     """
     names = fl.model.state_names if fl.model is not None else plan.model.state_names
     ix, iy = names.index("x"), names.index("y")
-    xf = fl.x_true if fl.x_true is not None else fl.x
+    xf = fl.x_flown
     e_ref = np.hypot(xf[:, ix] - fl.x_ref[:, ix], xf[:, iy] - fl.x_ref[:, iy])
     out = {"rms_ref_m": float(np.sqrt(np.mean(e_ref ** 2))), "max_ref_m": float(np.max(e_ref))}
     if plan is not None:

@@ -92,7 +92,7 @@ def test_damaged_datasets_are_named(tmp_path, small_plan):
     art.write_plan(p, small_plan)
     with h5py.File(p, "a") as f:
         del f["plan/x_b"]
-    with pytest.raises(ArtifactError, match="missing dataset 'x_b'"):
+    with pytest.raises(ArtifactError, match="missing dataset 'plan/x_b'"):
         art.read_plan(p)
     art.write_plan(p, small_plan)
     with h5py.File(p, "a") as f:
@@ -107,7 +107,7 @@ def test_damaged_datasets_are_named(tmp_path, small_plan):
         x = f["plan/x"][()]
         del f["plan/x"]
         f["plan/x"] = x[:, :5]
-    with pytest.raises(ArtifactError, match="'x' has shape"):
+    with pytest.raises(ArtifactError, match=r"dataset 'plan/x' has shape \(\d+, 5\), expected \(\d+, 12\)"):
         art.read_plan(p)
 
 

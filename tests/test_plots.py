@@ -1,4 +1,10 @@
-"""Tests of lmpc_cli.plots on synthetic, contract-conforming artifacts."""
+"""Tests of lmpc_cli.plots on synthetic, contract-conforming artifacts.
+
+The files hold what the contract (docs/ARTIFACTS.md, schema version 1)
+requires and few of lmpc 0.1's additions (no units, no ``plan/stats``, a
+flight without its ``model`` group unless asked for), so the figures are
+shown to work from the contract alone; they are read by lmpc_cli.artifacts.
+"""
 
 from __future__ import annotations
 
@@ -11,8 +17,11 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from lmpc_cli import frames, plots
+from lmpc_cli import artifacts as art
+from lmpc_cli import frames, plots, stages
 from lmpc_cli.errors import ArtifactError
+from lmpc_cli.fly import tracking_errors
+from lmpc_cli.plots.plan import _fig2_states
 
 TS = 0.01  # s, controller period
 DURATION = 6.0  # s, the paper's circle
@@ -100,8 +109,9 @@ def write_plan(path: Path, *, names=frames.STATE_NAMES, inputs=frames.INPUT_NAME
 
 
 def write_flight(path: Path, plan_path: Path, *, trial: int = 1, offset=(0.0, 0.0), noise: float = 0.0,
-                 seed: int = 0, with_truth: bool = True) -> Path:
-    """A flight whose true path is the plan's feasible path shifted by ``offset`` (m)."""
+                 seed: int = 0, with_truth: bool = True, with_model: bool = False) -> Path:
+    """A flight whose true path is the plan's feasible path shifted by ``offset`` (m);
+    ``with_model`` copies the plan's ``model`` group into it, as lmpc 0.1 writes."""
     rng = np.random.default_rng(seed)
     with h5py.File(plan_path, "r") as pf:
         t, x_ref, u_ref = pf["plan/t"][()], pf["plan/x"][()], pf["plan/u"][()]
@@ -129,8 +139,11 @@ def write_flight(path: Path, plan_path: Path, *, trial: int = 1, offset=(0.0, 0.
         solve[rng.integers(0, K, 5)] *= 40.0  # a few saturated solves
         f["timing/solve_s"], f["timing/step_s"] = solve, solve + 60e-6
         f["timing/iterations"] = np.where(solve > 2e-4, 500, 1).astype(np.int64)
-        f["timing/iterations"].attrs["max_iterations"] = 500
         f["timing/deadline_miss"] = np.zeros(K, dtype=bool)
+        f["converged"] = solve <= 2e-4  # the saturated solves hit the iteration limit
+        if with_model:
+            with h5py.File(plan_path, "r") as pf:
+                pf.copy("model", f)
     return path
 
 
@@ -229,7 +242,7 @@ def test_plot_report_two_trials(tmp_path):
 def test_plot_report_sorts_trials_numerically(tmp_path):
     run = make_run(tmp_path / "run", 2)
     (run / "trial_2").rename(run / "trial_10")
-    assert [k for k, _ in plots._trial_dirs(run)] == [1, 10]
+    assert [k for k, _ in stages.trial_dirs(run)] == [1, 10]  # the listing plot_report uses
     paths = plots.plot_report(run, tmp_path / "elsewhere")
     assert all(p.parent == tmp_path / "elsewhere" for p in paths)
 
@@ -250,24 +263,26 @@ def test_plot_compare(tmp_path):
     assert_png(paths[0])
 
 
-def test_xy_errors_constant_offset(tmp_path):
-    # flown path = desired + 3 mm in x, exactly: rms = max = 3 mm
+def errors(flight: Path, plan: Path | None = None) -> dict:
+    """The xy errors the report and compare figures show (lmpc_cli.fly.tracking_errors)."""
+    return tracking_errors(art.read_flight(flight), None if plan is None else art.read_plan(plan))
+
+
+def test_errors_constant_offset(tmp_path):
+    # flown path = desired + 3 mm in x, exactly: rms = max = 3 mm, against desired and plan
     t = np.arange(0.0, DURATION + TS / 2, TS)
     des, _, u = fp_trajectories(t)
     feas = np.nan_to_num(des)  # feasible = desired on x, y
     plan = write_plan(tmp_path / "plan.h5", des=des, feas=feas, u=u, t=t)
     flight = write_flight(tmp_path / "flight.h5", plan, offset=(0.003, 0.0))
-    res = plots.xy_errors(flight, plan)
-    assert res["n"] == t.size and res["against"] == "desired"
-    assert res["rms_m"] == pytest.approx(0.003, abs=1e-12)
-    assert res["max_m"] == pytest.approx(0.003, abs=1e-12)
-    # the sibling plan.h5 is found without plan_path
-    assert plots.xy_errors(flight)["rms_m"] == pytest.approx(0.003, abs=1e-12)
+    res = errors(flight, plan)
+    assert res["rms_des_m"] == pytest.approx(0.003, abs=1e-12)
+    assert res["max_des_m"] == pytest.approx(0.003, abs=1e-12)
+    assert res["rms_ref_m"] == pytest.approx(0.003, abs=1e-12)
 
 
-def test_xy_errors_interpolates_and_skips_unspecified(tmp_path):
-    # desired on a coarse grid, NaN over the second half: only the first half counts,
-    # and the straight-line desired path is reproduced exactly by linear interpolation
+def test_errors_skip_unspecified(tmp_path):
+    # desired NaN over the second half: only the first half counts (else the error would be NaN)
     t = np.arange(0.0, 2.0 + TS / 2, TS)
     des = np.full((t.size, 12), np.nan)
     des[:, 0], des[:, 1] = 0.05 * t, 0.0
@@ -275,24 +290,44 @@ def test_xy_errors_interpolates_and_skips_unspecified(tmp_path):
     feas = np.nan_to_num(des)
     feas[t > 1.0 + 1e-9, 0] = 0.05 * t[t > 1.0 + 1e-9]
     u = np.zeros((t.size, 9))
-    plan = write_plan(tmp_path / "plan.h5", des=des[::10], feas=feas, u=u, t=t)
-    with h5py.File(plan, "a") as f:  # desired sampled 10x coarser than the plan
-        del f["desired/t"]
-        f["desired/t"] = t[::10]
+    plan = write_plan(tmp_path / "plan.h5", des=des, feas=feas, u=u, t=t)
     flight = write_flight(tmp_path / "flight.h5", plan, offset=(0.0, 0.002))
-    res = plots.xy_errors(flight, plan)
-    assert res["n"] == np.count_nonzero(t <= 1.0 + 1e-9)
-    assert res["rms_m"] == pytest.approx(0.002, abs=1e-12)
+    res = errors(flight, plan)
+    assert res["rms_des_m"] == pytest.approx(0.002, abs=1e-12)
+    assert res["max_des_m"] == pytest.approx(0.002, abs=1e-12)
 
 
-def test_xy_errors_without_plan_uses_x_ref(tmp_path):
-    d = tmp_path / "a"
-    d.mkdir()
-    plan = write_plan(tmp_path / "p.h5")  # not a sibling named plan.h5
-    flight = write_flight(d / "flight.h5", plan, offset=(0.0, 0.004))
-    res = plots.xy_errors(flight)
-    assert res["against"] == "x_ref"
-    assert res["rms_m"] == pytest.approx(0.004, abs=1e-12)
+def test_errors_count_the_task_window_only(tmp_path):
+    # 2 mm off during the task (plan/stats t_task_start..t_task_end), 10 mm off in the lead-in/out
+    t = np.arange(0.0, DURATION + TS / 2, TS)
+    des, _, u = fp_trajectories(t)
+    plan = write_plan(tmp_path / "plan.h5", des=des, feas=np.nan_to_num(des), u=u, t=t)
+    with h5py.File(plan, "a") as f:
+        f["plan"].create_group("stats").attrs.update(t_task_start=1.0, t_task_end=5.0)
+    flight = write_flight(tmp_path / "flight.h5", plan, offset=(0.002, 0.0))
+    with h5py.File(flight, "a") as f:
+        x = f["x_true"][()]
+        x[(t < 1.0 - 1e-9) | (t > 5.0 + 1e-9), frames.IX] += 0.008
+        f["x_true"][...] = x
+    res = errors(flight, plan)
+    assert res["rms_des_m"] == pytest.approx(0.002, abs=1e-12)
+    assert res["max_des_m"] == pytest.approx(0.002, abs=1e-12)
+    assert res["max_ref_m"] == pytest.approx(0.010, abs=1e-12)  # against the plan: every sample
+
+
+def test_without_plan_errors_are_against_x_ref(tmp_path):
+    plan = write_plan(tmp_path / "p.h5")
+    flight = write_flight(tmp_path / "flight.h5", plan, offset=(0.0, 0.004), with_model=True)
+    res = errors(flight)
+    assert "rms_des_m" not in res
+    assert res["rms_ref_m"] == pytest.approx(0.004, abs=1e-12)
+    # compare without plans: the flights' model groups name the states, errors are against x_ref
+    paths = plots.plot_compare({"pmpc": {"trial_1": flight}}, tmp_path / "cmp")
+    assert [p.name for p in paths] == ["compare_xy.png"]
+    assert_png(paths[0])
+    bare = write_flight(tmp_path / "bare.h5", plan)  # no model group, no plan: the states are unknown
+    with pytest.raises(ArtifactError, match=r"bare\.h5: no model group and no plan given"):
+        plots.plot_compare({"pmpc": {"trial_1": bare}}, tmp_path / "cmp")
 
 
 def test_user_model_without_x_y_pitch(tmp_path):
@@ -307,12 +342,15 @@ def test_user_model_without_x_y_pitch(tmp_path):
     assert [p.name for p in paths] == ["plan_fig2.png", "plan_inputs.png"]
     for p in paths:
         assert_png(p)
-    assert plots._fig2_states(plots._read_plan(plan)) == (0, 1)
+    assert _fig2_states(art.read_plan(plan)) == (0, 1)
     flight = write_flight(tmp_path / "flight.h5", plan)
     paths = plots.plot_flight(flight, tmp_path / "out", plan_path=plan)
     assert [p.name for p in paths] == ["flight_states.png", "flight_inputs.png", "flight_timing.png"]
     for p in paths:
         assert_png(p, min_px=300)
+    other = write_plan(tmp_path / "fp.h5")  # the Flying Platform's plan is not this flight's
+    with pytest.raises(ArtifactError, match=r"flight\.h5: 3 states and 2 inputs, but plan .*fp\.h5 has 12 and 9$"):
+        plots.plot_flight(flight, tmp_path / "out", plan_path=other)
 
 
 def test_missing_dataset_raises(tmp_path):
@@ -323,10 +361,10 @@ def test_missing_dataset_raises(tmp_path):
 
 def test_wrong_schema_raises(tmp_path):
     plan = write_plan(tmp_path / "plan.h5", schema="lmpc.flight")
-    with pytest.raises(ArtifactError, match=r"plan\.h5: schema attribute is 'lmpc.flight', expected 'lmpc.plan'"):
+    with pytest.raises(ArtifactError, match=r"plan\.h5: is an lmpc\.flight file, expected lmpc\.plan$"):
         plots.plot_plan(plan, tmp_path)
     good = write_plan(tmp_path / "good.h5")
-    with pytest.raises(ArtifactError, match=r"good\.h5: schema attribute is 'lmpc.plan', expected 'lmpc.flight'"):
+    with pytest.raises(ArtifactError, match=r"good\.h5: is an lmpc\.plan file, expected lmpc\.flight$"):
         plots.plot_flight(good, tmp_path)
 
 
@@ -336,7 +374,7 @@ def test_missing_flight_dataset_and_bad_shape(tmp_path):
     with h5py.File(flight, "a") as f:
         del f["u"]
     with pytest.raises(ArtifactError, match=r"flight\.h5: missing dataset 'u'"):
-        plots.xy_errors(flight, plan)
+        plots.plot_flight(flight, tmp_path, plan_path=plan)
     with h5py.File(flight, "a") as f:
         f["u"] = np.zeros((3, 9))
     with pytest.raises(ArtifactError, match=r"dataset 'u' has shape \(3, 9\), expected \(601, \*\)"):
@@ -355,11 +393,23 @@ def test_aborted_short_flight_still_plots(tmp_path):
     with h5py.File(full, "r") as src, h5py.File(short, "w") as dst:
         dst.attrs.update(dict(src.attrs))
         dst.attrs["status"], dst.attrs["status_reason"] = "aborted", "position bound exceeded"
-        for name in ("t", "x", "u", "x_ref", "u_ref", "x_true", "timing/solve_s", "timing/step_s"):
+        for name in ("t", "x", "u", "x_ref", "u_ref", "x_true", "converged", "timing/solve_s", "timing/step_s",
+                     "timing/iterations", "timing/deadline_miss"):
             dst[name] = src[name][:50]
-        dst["x_true"][40:] = np.nan  # the plant diverged: non-finite samples are skipped
+    # the error of the task flown so far
+    res = errors(short, plan)
+    assert np.isfinite(res["rms_des_m"]) and res["max_des_m"] >= res["rms_des_m"] > 0
+    with h5py.File(short, "a") as f:
+        f["x_true"][40:] = np.nan  # the plant diverged: non-finite samples are not drawn
     paths = plots.plot_flight(short, tmp_path / "out", plan_path=plan)
     assert [p.name for p in paths] == ["flight_xy.png", "flight_states.png", "flight_inputs.png",
                                        "flight_timing.png"]
-    res = plots.xy_errors(short, plan)
-    assert res["n"] == 40 and np.isfinite(res["rms_m"]) and res["max_m"] >= res["rms_m"] > 0
+    for p in paths:
+        assert_png(p, min_px=300)
+    # in a trial loop: paths and errors of the other trials are drawn
+    run = make_run(tmp_path / "run", 2)
+    short.replace(run / "trial_2/flight.h5")
+    paths = plots.plot_report(run)
+    assert [p.name for p in paths] == ["fig4_paths.png", "error_per_trial.png"]
+    for p in paths:
+        assert_png(p)
