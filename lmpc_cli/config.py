@@ -90,7 +90,7 @@ class SafetyConfig:
 
     box_min, box_max : (3,) allowed position box, m (absolute)
     max_tilt : largest roll or pitch magnitude, rad
-    state_timeout_periods : periods without a fresh state before aborting
+    state_timeout_periods : consecutive ticks of the real-time loop (`udp://`) without a fresh state before aborting
     max_nonconverged : consecutive non-converged solves before aborting
     """
 

@@ -12,8 +12,9 @@ protocol of ``docs/protocol.md`` and paced by the monotonic clock
    either way never moves a state to the wrong tick.
 2. *Each tick k* (deadline :math:`t_0 + k T_s`): sleep to the deadline, drain
    the socket without blocking and take the newest valid state; without one
-   this period, predict the estimate one period ahead with the model,
-   :math:`\hat x \leftarrow A_d \hat x + B_d u_{k-1}` (zero-order hold);
+   this period, predict the estimate one period ahead with the model and its
+   filtered one-step error, :math:`\hat x \leftarrow A_d \hat x + B_d u_{k-1} + \hat w`
+   (zero-order hold; :func:`predict_state`, :func:`update_model_error`);
    check safety; solve (28)/(41) with the :class:`~lmpc_cli.track.Tracker` (or step a baseline);
    send the command.
 3. *Timing.* Per step: ``solve_s``; ``step_s``, from the estimate in hand
@@ -99,6 +100,36 @@ def canary(duration: float, Ts: float = 0.01):
             p.kill()
             p.communicate()
             out["late"] = 1.0
+
+
+#: gain of the model-error filter (:func:`update_model_error`): a time constant of ~10 periods
+MODEL_ERROR_GAIN = 0.1
+
+
+def predict_state(Ad: np.ndarray, Bd: np.ndarray, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    r"""The estimate one period ahead when no state arrived: :math:`A_d \hat x + B_d u + \hat w`.
+
+    Ad (n, n), Bd (n, m): the model (29) discretized with zero-order hold at Ts;
+    x (n,) the estimate, u (m,) the input held over the period, w (n,) the
+    model's one-step error (:func:`update_model_error`). Without ``w`` the
+    prediction leaves out the disturbance v of (29), which on the circle tilts
+    the vehicle 0.15 rad: ten blind periods then put the estimate so far off
+    that the commands flown on it upset the vehicle for good.
+    """
+    return Ad @ x + Bd @ u + w
+
+
+def update_model_error(w: np.ndarray, z: np.ndarray, x_prev: np.ndarray, u_prev: np.ndarray,
+                       Ad: np.ndarray, Bd: np.ndarray, gain: float = MODEL_ERROR_GAIN) -> np.ndarray:
+    r"""Low-pass filter of the model's one-step error :math:`z_k - (A_d z_{k-1} + B_d u_{k-1})`.
+
+    w (n,) the filter state; z (n,) a state received one period after the
+    received state x_prev (n,), with u_prev (m,) applied in between. Returns
+    :math:`\hat w + g (r - \hat w)`: for a constant disturbance, :math:`\hat w \to
+    G_d v` (the ZOH image of v over a period) with time constant ~1/g periods;
+    measurement noise of std sigma leaves about sigma sqrt(2 g / (2 - g)) in it.
+    """
+    return w + gain * (z - Ad @ x_prev - Bd @ u_prev - w)
 
 
 def tick_phase(arrivals: np.ndarray, Ts: float) -> float:
@@ -226,6 +257,8 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
             status, reason = "aborted", _no_state_reason(vehicle, url, handshake_timeout_s, n, m)
         else:
             x_est, u_prev = vehicle.latest.values.copy(), np.zeros(m)
+            w_hat = np.zeros(n)  # the model's one-step error, for the prediction (see predict_state)
+            stamp_prev = None    # the stamp of the state x_est is, when it is a measurement
             gc.disable()  # no collector pauses inside the loop (it allocates no reference cycles)
             wall0 = perf()
             k, next_report = 0, 10
@@ -241,10 +274,11 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                     # periods the vehicle held the last command (logged so, with the prediction)
                     k_now = min(int((wake - t_first) // Ts), K - 1)
                     for j in range(k, k_now):
-                        x_est = Ad @ x_est + Bd @ u_prev
+                        x_est = predict_state(Ad, Bd, x_est, u_prev, w_hat)
                         X[j], U[j], conv[j], miss[j] = x_est, u_prev, True, True
                     k_done = k = k_now
                     deadline = t_first + k * Ts
+                    stamp_prev = None
                 if caught["signal"] is not None:
                     status, reason = "aborted", signal_reason(caught["signal"], f"at t = {k * Ts:.2f} s")
                     break
@@ -253,7 +287,9 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                 t_in = perf()  # the estimate is in hand
                 t_k = k * Ts
                 if st is not None:
-                    x_est, fresh[k] = st.values.copy(), True
+                    if stamp_prev is not None and abs(st.stamp - stamp_prev - Ts) < 0.5 * Ts:
+                        w_hat = update_model_error(w_hat, st.values, x_est, u_prev, Ad, Bd)
+                    x_est, fresh[k], stamp_prev = st.values.copy(), True, st.stamp
                     if st.armed:
                         vehicle_armed = True
                     elif vehicle_armed:
@@ -262,7 +298,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                     failsafe_states += st.failsafe
                     silent = 0
                 else:
-                    x_est = Ad @ x_est + Bd @ u_prev
+                    x_est, stamp_prev = predict_state(Ad, Bd, x_est, u_prev, w_hat), None
                     silent += 1
                 age = wake - vehicle.latest_time
                 if silent >= safety.state_timeout_periods:

@@ -46,7 +46,7 @@ from lmpc_cli import artifacts as art
 from lmpc_cli import realtime, sitl
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError, LmpcError
-from lmpc_cli.fly import FlyOptions, fly, tracking_errors
+from lmpc_cli.fly import FlyOptions, fly, make_plant, tracking_errors
 from lmpc_cli.generate import generate
 from lmpc_cli.plants import link
 from lmpc_cli.plants.link import (FLAG_ARMED, FLAG_FAILSAFE, HEADER_SIZE, REJECT_REASONS, MsgType,
@@ -509,6 +509,105 @@ class _ScriptedVehicle:
 
     def close(self):
         pass
+
+
+def test_the_model_error_filter_learns_a_constant_disturbance_and_the_prediction_uses_it(short):
+    """On the linear model (29) with a constant v: w_hat converges to the one-period image
+    G_d v (geometrically, by 1 - g a period), and 20 predicted periods then follow the true
+    states exactly, where the model alone drifts by the disturbance's effect."""
+    from lmpc_cli.learn import discretize
+
+    _, cfg, plan = short
+    mdl = plan.model
+    Ad, Bd, Gd = discretize(mdl.A, mdl.B, mdl.G, plan.Ts)
+    rng = np.random.default_rng(0)
+    v = rng.normal(0.0, 0.2, mdl.nv)
+    x, w = plan.x[0].copy(), np.zeros(mdl.n)
+    for k in range(200):
+        u = rng.normal(0.0, 0.1, mdl.m)
+        x_next = Ad @ x + Bd @ u + Gd @ v
+        w = realtime.update_model_error(w, x_next, x, u, Ad, Bd)
+        x = x_next
+    np.testing.assert_allclose(w, Gd @ v, atol=1e-8 * np.abs(Gd @ v).max())
+    xp, xt, xm = x.copy(), x.copy(), x.copy()
+    for _ in range(20):
+        u = rng.normal(0.0, 0.1, mdl.m)
+        xt = Ad @ xt + Bd @ u + Gd @ v
+        xp = realtime.predict_state(Ad, Bd, xp, u, w)
+        xm = realtime.predict_state(Ad, Bd, xm, u, np.zeros(mdl.n))
+    assert np.abs(xp - xt).max() <= 1e-6 * np.abs(xt - xm).max()
+
+
+class _PlantVehicle(_ScriptedVehicle):
+    """A scripted vehicle with the simulated plant of ``lmpc fly --plant sim`` inside. Its clock
+    is the controller's ticks: each poll integrates the plant, one period at a time with the last
+    command received, up to the tick due now (a tick the loop skipped is a period the command
+    was held), then answers with the measurement, stamped on the vehicle's clock. ``blind``
+    (tick, count): from that tick on, the next ``count`` polls are answered with nothing."""
+
+    def __init__(self, plan, cfg, seed, blind=(0, 0)):
+        super().__init__(plan)
+        self.blind_from, self.blind_left = blind
+        self.plant = make_plant(cfg, plan, FlyOptions(seed=seed))
+        self.plant.reset(plan.x[0])
+        self.u, self.ticks, self.t0, self.x_true = np.zeros(M), 0, None, []
+
+    def _measured(self, armed: bool):
+        self._seq += 1
+        msg = link.Message(MsgType.STATE, self._seq, 1, self.ticks * self.plan.Ts, FLAG_ARMED if armed else 0,
+                           N, M, self.plant.measure())
+        self.latest, self.latest_time = msg, time.perf_counter()
+        return msg
+
+    def poll(self):
+        if not self.commands:
+            return self._measured(armed=False)
+        self.polls += 1
+        Ts = self.plan.Ts
+        if self.t0 is None:  # the first tick after the first command
+            self.t0 = time.perf_counter() - 1.5 * Ts
+        while self.ticks < int((time.perf_counter() - self.t0) // Ts):
+            self.plant.step(self.u, Ts)
+            self.ticks += 1
+            self.x_true.append(self.plant.true_state)
+        if self.ticks >= self.blind_from and self.blind_left > 0:
+            self.blind_left -= 1
+            return None
+        return self._measured(armed=True)
+
+    def send_command(self, u, armed=True):
+        super().send_command(u, armed)
+        if armed:
+            self.u = np.array(u, dtype=float)
+
+
+def _rms_true(vehicle: _PlantVehicle, plan) -> float:
+    """RMS xy error (m) of the plant's true states against the plan, tick by tick."""
+    xt = np.array(vehicle.x_true)
+    k = np.arange(1, xt.shape[0] + 1).clip(max=plan.t.size - 1)  # tick j ends period j - 1
+    return float(np.sqrt(np.mean(np.sum((xt[:, :2] - plan.x[k, :2]) ** 2, axis=1))))
+
+
+@pytest.mark.parametrize("corrected", [True, False])
+def test_ten_blind_periods_are_flown_on_the_corrected_prediction(short, corrected, monkeypatch):
+    """Ten periods with no state (tolerated by a 20-period timeout): the loop predicts the
+    estimate with the model and its filtered one-step error, and tracks within 1.5x of the
+    flight that saw every state. With the plain model prediction (the disturbance left out) the
+    commands flown blind upset the vehicle: the test shows that case fails the bound."""
+    import dataclasses
+
+    _, cfg, plan = short
+    if not corrected:
+        monkeypatch.setattr(realtime, "update_model_error", lambda w, *a, **k: w)
+    cfg20 = dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, state_timeout_periods=20))
+    every = _PlantVehicle(plan, cfg, seed=3)
+    realtime.fly_udp(plan, "f" * 64, cfg20, FlyOptions(seed=3), "udp://127.0.0.1:9", vehicle=every)
+    blind = _PlantVehicle(plan, cfg, seed=3, blind=(120, 10))
+    fl = realtime.fly_udp(plan, "f" * 64, cfg20, FlyOptions(seed=3), "udp://127.0.0.1:9", vehicle=blind)
+    assert fl.status == "completed", fl.status_reason
+    assert fl.extra["states_predicted"] >= 10
+    ref, got = _rms_true(every, plan), _rms_true(blind, plan)
+    assert (got <= 1.5 * ref) == corrected, (got, ref)
 
 
 def _default_safety(cfg):
