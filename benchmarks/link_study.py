@@ -12,6 +12,7 @@ that computes nothing.
     .venv/bin/python benchmarks/link_study.py configs/circle.yaml --runs 5
     .venv/bin/python benchmarks/link_study.py configs/circle.yaml --runs 3 --loss 0.05
     .venv/bin/python benchmarks/link_study.py configs/circle.yaml --runs 5 --tolerance 20
+    .venv/bin/python benchmarks/link_study.py configs/circle.yaml --runs 3 --kill-after 3
 """
 
 from __future__ import annotations
@@ -55,18 +56,32 @@ def _start_sitl(config: Path, seed: int, extra: list[str], cpu: int | None) -> t
 
 
 def one_flight(plan_path: Path, config: Path, seed: int, out: Path, extra: list[str], fly_extra: list[str],
-               cpu: int | None = None) -> dict:
+               cpu: int | None = None, kill_after: float | None = None) -> dict:
+    """One flight; with ``kill_after``, the vehicle process is killed (SIGKILL) that many seconds
+    after ``lmpc fly`` started, and ``kill_latency_s`` is the time from the kill to its exit."""
     sitl, url = _start_sitl(config, seed, extra, cpu)
     plan = art.read_plan(plan_path)
     duration = plan.t.size * plan.Ts + 2.0
+    kill_latency = None
     try:
         with canary(duration, plan.Ts) as host:
-            r = subprocess.run([*LMPC, "fly", str(plan_path), "--plant", url, "-o", str(out), "--seed",
-                                str(seed), "-q", *fly_extra], capture_output=True, text=True,
-                               preexec_fn=_pinned(cpu))
+            fly = subprocess.Popen([*LMPC, "fly", str(plan_path), "--plant", url, "-o", str(out), "--seed",
+                                    str(seed), "-q", *fly_extra], stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True, preexec_fn=_pinned(cpu))
+            if kill_after is not None:
+                try:
+                    fly.wait(kill_after)
+                except subprocess.TimeoutExpired:
+                    sitl.kill()
+                    t_kill = time.monotonic()
+                    fly.wait()
+                    kill_latency = time.monotonic() - t_kill
+            fly.communicate()
     finally:
-        sitl.terminate()
+        if sitl.poll() is None:
+            sitl.terminate()
         sitl_out, _ = sitl.communicate(timeout=10)
+    r = fly
     late = host["late"]
     fl = art.read_flight(out)
     e = tracking_errors(fl)
@@ -78,7 +93,7 @@ def one_flight(plan_path: Path, config: Path, seed: int, out: Path, extra: list[
             "step_us": [1e6 * float(x[k]) for k in ("step_median_s", "step_p99_s", "step_max_s")],
             "lost": int(x.get("packets_missing", 0)), "received": int(x.get("packets_received", 0)),
             "predicted": int(x.get("states_predicted", 0)), "rms_mm": 1e3 * e["rms_ref_m"],
-            "canary_late_pct": 100.0 * late, "sitl": _sitl_stats(sitl_out)}
+            "canary_late_pct": 100.0 * late, "sitl": _sitl_stats(sitl_out), "kill_latency_s": kill_latency}
 
 
 def _sitl_stats(out: str) -> dict:
@@ -101,6 +116,8 @@ def main() -> None:
     ap.add_argument("--tolerance", type=int, default=None,
                     help="the controller's state timeout and the vehicle's failsafe, in periods (default: 3 each)")
     ap.add_argument("--pin", type=int, default=None, help="run the vehicle and the controller on this CPU")
+    ap.add_argument("--kill-after", type=float, default=None,
+                    help="kill the vehicle process this many s into the flight; report how soon lmpc fly exits")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--verbose", action="store_true", help="also the SITL's statistics")
     args = ap.parse_args()
@@ -122,7 +139,8 @@ def main() -> None:
         fly_extra += ["--rt-priority", str(args.rt_priority)]
     rows = []
     for i in range(args.runs):
-        row = one_flight(plan, args.config, args.seed, tmp / f"link_{i}.h5", extra, fly_extra, args.pin)
+        row = one_flight(plan, args.config, args.seed, tmp / f"link_{i}.h5", extra, fly_extra, args.pin,
+                         args.kill_after)
         row["rms_ratio"] = row["rms_mm"] / ref_mm
         row["load_1min"] = os.getloadavg()[0]
         rows.append(row)
@@ -138,6 +156,9 @@ def main() -> None:
                   f"{j[0]:.0f} / {j[1]:.0f} / {j[2]:.0f} | {s[0]:.0f} / {s[1]:.0f} / {s[2]:.0f} | "
                   f"{row['lost']}/{row['received']} | {row['rms_mm']:.3f} | {row['rms_ratio']:.3f} | "
                   f"{row['canary_late_pct']:.2f} | {row['load_1min']:.2f} |", flush=True)
+            if row["kill_latency_s"] is not None:
+                print(f"    vehicle killed {args.kill_after:g} s in: lmpc fly exited {row['rc']} after "
+                      f"{1e3 * row['kill_latency_s']:.0f} ms, log {row['status']}, {row['steps']} steps", flush=True)
         if args.verbose:
             v = row["sitl"]
             print("    sitl: " + ", ".join(f"{k} {v.get(k)}" for k in (

@@ -180,7 +180,9 @@ def _numerical_jacobian(params):
         return fpsim.state_derivative(params, x, fpsim.fan_forces(T, delta))
 
     x0, u0 = np.zeros(12), np.zeros(9)
-    np.testing.assert_allclose(f(x0, u0), 0.0, atol=1e-13)  # hover is an equilibrium
+    # hover is an equilibrium, to roundoff: accelerations are sums of terms up to ~g (m/s^2)
+    # and torque / inertia ~ 10^2 rad/s^2, so 1e-16 relative leaves ~1e-13 (seen: 2.4e-13)
+    np.testing.assert_allclose(f(x0, u0), 0.0, atol=1e-11)
     hx, hu = 1e-6, 1e-5
     A = np.column_stack([(f(x0 + hx * e, u0) - f(x0 - hx * e, u0)) / (2 * hx) for e in np.eye(12)])
     B = np.column_stack([(f(x0, u0 + hu * e) - f(x0, u0 - hu * e)) / (2 * hu) for e in np.eye(9)])
