@@ -9,6 +9,7 @@ problem; 1 a failure at run time (an aborted flight, a numerical fault).
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Callable, Optional
@@ -332,13 +333,28 @@ def entry() -> None:
         ctx = getattr(exc, "ctx", None)
         where = f"{ctx.command_path}: " if ctx is not None else ""
         typer.echo(f"error: {where}{exc.format_message()}", err=True)
-        sys.exit(2)
+        _exit(2)
     except (typer.Abort, KeyboardInterrupt):
         typer.echo("error: interrupted", err=True)
-        sys.exit(130)
+        _exit(130)
     except typer.Exit as exc:
-        sys.exit(getattr(exc, "exit_code", 1))
-    sys.exit(code if isinstance(code, int) else 0)
+        _exit(getattr(exc, "exit_code", 1))
+    _exit(code if isinstance(code, int) else 0)
+
+
+def _exit(code: int) -> None:
+    """Flush the standard streams and leave at once, skipping the interpreter's teardown.
+
+    Every artifact is closed (and renamed into place) before a command returns; what is
+    left is tearing down numpy, scipy, cvxpy and numba, about 0.4 s here: it would hold
+    ``lmpc fly``'s exit after an abort past the half second a supervisor may allow.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (``| head``) or a closed stream
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -802,30 +802,38 @@ def test_killing_the_vehicle_aborts_within_half_a_second_with_a_log(short, tmp_p
     assert back.status == "aborted" and back.t.size == fl.t.size and np.all(np.isfinite(back.x))
 
 
+def _cli_flight_running(plan_path: Path, out: Path, url: str) -> tuple[subprocess.Popen, bytes]:
+    """``lmpc fly PLAN --plant URL`` through the console script's entry point, returned once its
+    flight loop runs (its progress bar's label, then 0.3 s), with what it wrote to stderr."""
+    import os
+
+    lmpc = [sys.executable, "-c", "from lmpc_cli.cli import entry; entry()"]  # the console script
+    proc = subprocess.Popen([*lmpc, "fly", str(plan_path), "-o", str(out), "--plant", url],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    seen, end = b"", time.perf_counter() + 60
+    while b"fly" not in seen and time.perf_counter() < end:
+        r, _, _ = select.select([proc.stderr], [], [], 1.0)
+        chunk = os.read(proc.stderr.fileno(), 4096) if r else b""  # unbuffered: select stays true
+        if r and not chunk:
+            break
+        seen += chunk
+    time.sleep(0.3)
+    assert proc.poll() is None, f"the flight ended before the test could act: {seen!r}"
+    return proc, seen
+
+
 @REALTIME
 def test_lmpc_fly_over_udp_interrupted_writes_an_aborted_log_and_exits_1(short, tmp_path):
     """The CLI end to end: ``lmpc fly PLAN --plant udp://...`` against the SITL process, SIGINT
-    once its flight loop runs (its progress bar's label): exit 1, no traceback, an aborted log."""
-    import os
+    once its flight loop runs: exit 1, no traceback, an aborted log."""
     import signal
 
     path, cfg, plan = short
     plan_path, out = tmp_path / "plan.h5", tmp_path / "flight.h5"
     art.write_plan(plan_path, plan)
     with _sitl_process(path, *TOLERANT) as (_, url, vstats):
-        lmpc = [sys.executable, "-c", "from lmpc_cli.cli import app; app(prog_name='lmpc')"]  # the console script
-        proc = subprocess.Popen([*lmpc, "fly", str(plan_path), "-o", str(out), "--plant", url],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc, seen = _cli_flight_running(plan_path, out, url)
         try:
-            seen, end = b"", time.perf_counter() + 60
-            while b"fly" not in seen and time.perf_counter() < end:
-                r, _, _ = select.select([proc.stderr], [], [], 1.0)
-                chunk = os.read(proc.stderr.fileno(), 4096) if r else b""  # unbuffered: select stays true
-                if r and not chunk:
-                    break
-                seen += chunk
-            time.sleep(0.3)
-            assert proc.poll() is None, f"the flight ended before it could be interrupted: {seen!r}"
             proc.send_signal(signal.SIGINT)
             _, err = proc.communicate(timeout=30)
             err = (seen + err).decode()
@@ -838,3 +846,30 @@ def test_lmpc_fly_over_udp_interrupted_writes_an_aborted_log_and_exits_1(short, 
     fl = art.read_flight(out)
     assert fl.status == "aborted" and fl.plant == url and 0 < fl.t.size < plan.t.size
     assert vstats["session_ends"] == {"disarmed by the controller": 1}
+
+
+@REALTIME
+def test_lmpc_fly_exits_within_half_a_second_of_the_vehicle_dying(short, tmp_path):
+    """The CLI end to end: the SITL process killed mid-flight; ``lmpc fly`` notices the silence
+    (the test config's 20 periods), writes the aborted log and exits 1, all within 0.5 s of
+    the kill (the interpreter's teardown, ~0.4 s, is skipped: ``cli._exit``)."""
+    path, cfg, plan = short
+    plan_path, out = tmp_path / "plan.h5", tmp_path / "flight.h5"
+    art.write_plan(plan_path, plan)
+    with _sitl_process(path, *TOLERANT) as (vehicle_proc, url, _):
+        proc, seen = _cli_flight_running(plan_path, out, url)
+        try:
+            vehicle_proc.kill()
+            t_kill = time.perf_counter()
+            proc.wait(timeout=30)
+            latency = time.perf_counter() - t_kill
+            err = (seen + proc.stderr.read()).decode()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1 and "Traceback" not in err, err
+    assert "flight aborted: no fresh state" in err, err
+    assert latency < 0.5, latency
+    fl = art.read_flight(out)
+    assert fl.status == "aborted" and "no fresh state" in fl.status_reason and 0 < fl.t.size < plan.t.size
