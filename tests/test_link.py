@@ -823,53 +823,39 @@ def _cli_flight_running(plan_path: Path, out: Path, url: str) -> tuple[subproces
 
 
 @REALTIME
-def test_lmpc_fly_over_udp_interrupted_writes_an_aborted_log_and_exits_1(short, tmp_path):
-    """The CLI end to end: ``lmpc fly PLAN --plant udp://...`` against the SITL process, SIGINT
-    once its flight loop runs: exit 1, no traceback, an aborted log."""
+@pytest.mark.parametrize("event, reason", [("SIGINT", "interrupted by the user"),
+                                           ("vehicle killed", "no fresh state")])
+def test_lmpc_fly_over_udp_aborts_writes_the_log_and_exits_1_within_half_a_second(short, tmp_path, event,
+                                                                                  reason):
+    """The CLI end to end: ``lmpc fly PLAN --plant udp://...`` against the SITL process, and
+    once its flight loop runs, Ctrl-C (SIGINT) or the SITL process killed (noticed after the
+    test config's 20 silent periods): exit 1 within 0.5 s, no traceback, an aborted log with
+    the reason. (The interpreter's teardown, ~0.4 s, is skipped: ``cli._exit``.)"""
     import signal
 
     path, cfg, plan = short
     plan_path, out = tmp_path / "plan.h5", tmp_path / "flight.h5"
     art.write_plan(plan_path, plan)
-    with _sitl_process(path, *TOLERANT) as (_, url, vstats):
+    with _sitl_process(path, *TOLERANT) as (vehicle_proc, url, vstats):
         proc, seen = _cli_flight_running(plan_path, out, url)
         try:
-            proc.send_signal(signal.SIGINT)
-            _, err = proc.communicate(timeout=30)
-            err = (seen + err).decode()
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.communicate()
-    assert proc.returncode == 1, err
-    assert "Traceback" not in err and "flight aborted: interrupted by the user" in err
-    fl = art.read_flight(out)
-    assert fl.status == "aborted" and fl.plant == url and 0 < fl.t.size < plan.t.size
-    assert vstats["session_ends"] == {"disarmed by the controller": 1}
-
-
-@REALTIME
-def test_lmpc_fly_exits_within_half_a_second_of_the_vehicle_dying(short, tmp_path):
-    """The CLI end to end: the SITL process killed mid-flight; ``lmpc fly`` notices the silence
-    (the test config's 20 periods), writes the aborted log and exits 1, all within 0.5 s of
-    the kill (the interpreter's teardown, ~0.4 s, is skipped: ``cli._exit``)."""
-    path, cfg, plan = short
-    plan_path, out = tmp_path / "plan.h5", tmp_path / "flight.h5"
-    art.write_plan(plan_path, plan)
-    with _sitl_process(path, *TOLERANT) as (vehicle_proc, url, _):
-        proc, seen = _cli_flight_running(plan_path, out, url)
-        try:
-            vehicle_proc.kill()
-            t_kill = time.perf_counter()
+            if event == "SIGINT":
+                proc.send_signal(signal.SIGINT)
+            else:
+                vehicle_proc.kill()
+            t_event = time.perf_counter()
             proc.wait(timeout=30)
-            latency = time.perf_counter() - t_kill
+            latency = time.perf_counter() - t_event
             err = (seen + proc.stderr.read()).decode()
         finally:
             if proc.poll() is None:
                 proc.kill()
             proc.communicate()
-    assert proc.returncode == 1 and "Traceback" not in err, err
-    assert "flight aborted: no fresh state" in err, err
+    assert proc.returncode == 1, err
+    assert "Traceback" not in err and f"flight aborted: {reason}" in err, err
     assert latency < 0.5, latency
     fl = art.read_flight(out)
-    assert fl.status == "aborted" and "no fresh state" in fl.status_reason and 0 < fl.t.size < plan.t.size
+    assert fl.status == "aborted" and reason in fl.status_reason and fl.plant == url
+    assert 0 < fl.t.size < plan.t.size
+    if event == "SIGINT":
+        assert vstats["session_ends"] == {"disarmed by the controller": 1}
