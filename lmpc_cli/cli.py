@@ -52,16 +52,11 @@ def _run(fn: Callable[[], object]) -> object:
     """Run a stage; turn the project's errors into one line and an exit code."""
     try:
         return fn()
-    except LmpcError as exc:
+    except (LmpcError, RunTimeFailure) as exc:  # bad input: 2; a failure at run time: 1
         if _state["debug"]:
             raise
         typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2)
-    except RunTimeFailure as exc:
-        if _state["debug"]:
-            raise
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1)
+        raise typer.Exit(2 if isinstance(exc, LmpcError) else 1)
     except KeyboardInterrupt:
         typer.echo("error: interrupted", err=True)
         raise typer.Exit(130)
