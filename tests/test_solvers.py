@@ -61,6 +61,18 @@ def _check_against(qp, res, r_ref, d, rel=1e-5):
     return rs
 
 
+def _solve_and_check(qp, solver, reference, d):
+    """Solve ``d`` with both; None when the reference finds it infeasible, else the solver's
+    result, optimal and checked against the reference (:func:`_check_against`)."""
+    r_ref = reference.solve(d)
+    if r_ref.status != "optimal":
+        return None
+    r = solver.solve(d)
+    assert r.status == "optimal"
+    _check_against(qp, r, r_ref, d)
+    return r
+
+
 def test_gfdg_matches_cvxpy_on_200_states(qp, gfdg, states):
     n_sat = 0
     for x0, r_ref in states:
@@ -232,12 +244,9 @@ def test_tracking_data_with_reference_and_disturbance(qp, gfdg, ref):
         x0 = x_b + basis.evaluate(exr, 0.0, qp.s, qp.basis.lam) + 0.3 * _STATE_SCALE * rng.standard_normal(qp.n)
         d = problem.stage_data(qp, x0, x_b, basis.shift_coeffs(exr, S), basis.shift_coeffs(eur, S),
                                basis.shift_coeffs(ev, S))
-        r_ref = ref.solve(d)
-        if r_ref.status != "optimal":
+        r = _solve_and_check(qp, gfdg, ref, d)
+        if r is None:
             continue
-        r = gfdg.solve(d)
-        assert r.status == "optimal"
-        _check_against(qp, r, r_ref, d)
         u0 = qp.U0 @ r.eta_u
         np.testing.assert_allclose(r.u0, np.clip(u0, qp.u_min, qp.u_max), atol=1e-12)
 
@@ -251,13 +260,7 @@ def test_non_diagonal_Q_and_gauss_radau(model):
         g, c = GFDGSolver(qp), make_solver("cvxpy", qp)
         for k in range(12):
             x0 = 10 ** rng.uniform(-1.5, 0) * _STATE_SCALE * rng.standard_normal(12)
-            d = problem.stage_data(qp, x0)
-            r_ref = c.solve(d)
-            if r_ref.status != "optimal":
-                continue
-            r = g.solve(d)
-            assert r.status == "optimal"
-            _check_against(qp, r, r_ref, d)
+            _solve_and_check(qp, g, c, problem.stage_data(qp, x0))
 
 
 def test_daqp_and_osqp_references_agree(qp, states):
