@@ -65,10 +65,7 @@ def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
         sim_sec = cfg.simulation or {}
         noise = 0.0 if opts.ideal else sim_sec.get("noise_std", 0.0)
         v = None if opts.ideal else sim_sec.get("disturbance")
-        try:
-            return LinearPlant(plan.model, Ts, noise_std=noise, v=v, seed=opts.seed)
-        except ValueError as exc:
-            raise ConfigError(f"simulation: {exc}") from None
+        return LinearPlant(plan.model, Ts, noise_std=noise, v=v, seed=opts.seed)
     raise ConfigError(f"--plant: expected 'sim' or 'linear', got {opts.plant!r}")
 
 

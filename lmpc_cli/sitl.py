@@ -53,6 +53,7 @@ from .config import ExperimentConfig
 from .errors import ConfigError, LmpcError, RunTimeFailure
 from .plants import link
 from .plants.link import FLAG_ARMED, FLAG_FAILSAFE, MsgType, SequenceFilter
+from .plants.linear import LinearPlant
 
 WAITING, READY, ARMED, FAILSAFE = "waiting", "ready", "armed", "failsafe"
 
@@ -60,17 +61,17 @@ WAITING, READY, ARMED, FAILSAFE = "waiting", "ready", "armed", "failsafe"
 # ----------------------------------------------------------------------------- plants
 
 
-class _LinearVehicle:
+class _LinearVehicle(LinearPlant):
     """dx/dt = A x + B sat(u) + G v of a user model, integrated exactly over any interval.
 
     The commands arrive at arbitrary instants, so the plant is stepped over
-    intervals of any length (:class:`lmpc_cli.plants.linear.LinearPlant` is
-    discretized for one fixed Ts). Intervals are whole multiples of
-    :attr:`QUANTUM`; the remainder is carried to the next step, so the plant's
-    time stays within QUANTUM/2 of the sum of the intervals. The transition
-    matrices for up to 2 Ts are tabulated at construction (scipy's ``expm``
-    uses multithreaded BLAS, which starves a real-time loop on a small
-    machine); longer intervals are composed from the table.
+    intervals of any length (its base :class:`lmpc_cli.plants.linear.LinearPlant`
+    steps one fixed Ts). Intervals are whole multiples of :attr:`QUANTUM`; the
+    remainder is carried to the next step, so the plant's time stays within
+    QUANTUM/2 of the sum of the intervals. The transition matrices for up to
+    2 Ts are tabulated at construction (scipy's ``expm`` uses multithreaded
+    BLAS, which starves a real-time loop on a small machine); longer intervals
+    are composed from the table.
 
     noise_std : float or (n,) measurement noise std, state units;
     v : (nv,) constant disturbance; seed : noise seed; Ts : period, s (sizes the table).
@@ -81,17 +82,10 @@ class _LinearVehicle:
     def __init__(self, model, noise_std=0.0, v=None, seed: int = 0, Ts: float = 0.01):
         import scipy.linalg
 
+        super().__init__(model, Ts, noise_std=noise_std, v=v, seed=seed)
         n, m, nv = model.n, model.m, model.nv
-        self.model = model
         M = np.zeros((n + m + nv, n + m + nv))
         M[:n, :n], M[:n, n:n + m], M[:n, n + m:] = model.A, model.B, model.G
-        try:
-            self._noise = np.broadcast_to(np.asarray(noise_std, dtype=float), (n,)).copy()
-            self._v = np.zeros(nv) if v is None else np.broadcast_to(np.asarray(v, dtype=float), (nv,)).copy()
-        except ValueError as exc:
-            raise ConfigError(f"simulation: {exc}") from None
-        self._rng = np.random.default_rng(seed)
-        self._x = np.zeros(n)
         self._carry = 0.0
         # E(q) = expm(M q QUANTUM) for q = 0 .. 2 Ts / QUANTUM, by repeated products of E(1)
         q_max = max(1, int(math.ceil(2.0 * Ts / self.QUANTUM)))
@@ -110,10 +104,10 @@ class _LinearVehicle:
             E = self._E[min(rest, q_max)] @ E
             rest -= q_max
         n, m = self.model.n, self.model.m
-        return E[:n, :n], E[:n, n:n + m], E[:n, n + m:] @ self._v
+        return E[:n, :n], E[:n, n:n + m], E[:n, n + m:] @ self.v
 
     def reset(self, x0=None) -> None:
-        self._x = np.zeros(self.model.n) if x0 is None else np.array(x0, dtype=float)
+        super().reset(x0)
         self._carry = 0.0
 
     def step(self, u_dev: np.ndarray, dt: float) -> None:
@@ -124,17 +118,11 @@ class _LinearVehicle:
         if q <= 0:
             return
         Ad, Bd, w = self._transition(q)
-        u = np.clip(u_dev, self.model.u_min, self.model.u_max)
-        self._x = Ad @ self._x + Bd @ u + w
+        self._u = np.clip(u_dev, self.model.u_min, self.model.u_max)
+        self._x = Ad @ self._x + Bd @ self._u + w
+        self._t += q * self.QUANTUM
         if not np.all(np.isfinite(self._x)):
             raise RunTimeFailure("linear plant state became non-finite")
-
-    def measure(self) -> np.ndarray:
-        return self._x + self._noise * self._rng.standard_normal(self._x.size)
-
-    @property
-    def true_state(self) -> np.ndarray:
-        return self._x.copy()
 
 
 def make_vehicle(cfg: ExperimentConfig, seed: int = 0, ideal: bool = False):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import RunTimeFailure
+from ..errors import ConfigError, RunTimeFailure
 from ..learn import discretize
 from ..models import LinearModel
 
@@ -24,15 +24,20 @@ class LinearPlant:
     noise_std : (n,) or float, standard deviation of the measurement noise
     v : (nv,) constant disturbance, default zero
     seed : int, seeds the noise
+
+    Raises
+    ------
+    ConfigError
+        For a noise_std or v that does not broadcast to (n,) or (nv,).
     """
 
     def __init__(self, model: LinearModel, Ts: float, noise_std: float | np.ndarray = 0.0,
                  v: np.ndarray | None = None, seed: int = 0):
         n, m, nv = model.n, model.m, model.nv
+        self.noise_std = _broadcast(noise_std, n, "noise_std")
+        self.v = np.zeros(nv) if v is None else _broadcast(v, nv, "disturbance")
         self.Ad, self.Bd, self.Gd = discretize(model.A, model.B, model.G, Ts)
         self.model, self.Ts = model, Ts
-        self.noise_std = np.broadcast_to(np.asarray(noise_std, dtype=float), (n,)).copy()
-        self.v = np.zeros(nv) if v is None else np.asarray(v, dtype=float)
         self.rng = np.random.default_rng(seed)
         self._x = np.zeros(n)
         self._u = np.zeros(m)
@@ -65,3 +70,13 @@ class LinearPlant:
     @property
     def t(self) -> float:
         return self._t
+
+
+def _broadcast(value, size: int, name: str) -> np.ndarray:
+    """``value`` (a number or ``size`` numbers) as a (size,) array; ConfigError naming
+    ``simulation.<name>`` otherwise."""
+    try:
+        return np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
+    except (TypeError, ValueError):
+        shape = f"shape {np.shape(value)}" if not isinstance(value, str) else "a string"
+        raise ConfigError(f"simulation.{name}: expected a number or {size} numbers, got {shape}") from None
