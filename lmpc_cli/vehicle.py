@@ -60,6 +60,14 @@ def _ro(x: Any) -> np.ndarray:
     return arr
 
 
+def fields_equal(a: object, b: object) -> bool:
+    """``a == b`` for dataclasses with array fields: NotImplemented unless ``b`` is of
+    ``a``'s type, else every field equal by :func:`numpy.array_equal`."""
+    if type(b) is not type(a):
+        return NotImplemented
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class FPParams:
     """Physical parameters of the Flying Platform (SI units).
@@ -145,10 +153,7 @@ class FPParams:
         return dataclasses.replace(self, **changes)
 
     def __eq__(self, other: object) -> bool:
-        if not isinstance(other, FPParams):
-            return NotImplemented
-        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name))
-                   for f in dataclasses.fields(self))
+        return fields_equal(self, other)
 
     __hash__ = None  # type: ignore[assignment]
 

@@ -51,7 +51,7 @@ import numpy as np
 
 from ..errors import ConfigError, LmpcError, RunTimeFailure
 from ..validate import as_array, nonnegative, positive
-from ..vehicle import FPParams, hover_input, wrench_matrix
+from ..vehicle import FPParams, fields_equal, hover_input, wrench_matrix
 
 __all__ = ["SimConfig", "sim_config_from_mapping", "Simulator", "state_derivative",
            "actuator_targets", "fan_forces"]
@@ -154,10 +154,7 @@ class SimConfig:
         return self.disturbance_scale * self.flap_bias
 
     def __eq__(self, other: object) -> bool:
-        if not isinstance(other, SimConfig):
-            return NotImplemented
-        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name))
-                   for f in dataclasses.fields(self))
+        return fields_equal(self, other)
 
     __hash__ = None  # type: ignore[assignment]
 
