@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import select
 import subprocess
 import sys
 import tempfile
@@ -33,6 +32,7 @@ from lmpc_cli import artifacts as art
 from lmpc_cli.config import write_config_variant
 from lmpc_cli.fly import tracking_errors
 from lmpc_cli.realtime import canary
+from lmpc_cli.sitl import spawn
 
 LMPC = [sys.executable, "-c", "from lmpc_cli.cli import entry; entry()"]
 
@@ -41,25 +41,11 @@ def _pinned(cpu: int | None):
     return None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
 
 
-def _start_sitl(config: Path, seed: int, extra: list[str], cpu: int | None) -> tuple[subprocess.Popen, str]:
-    p = subprocess.Popen([*LMPC, "sitl", "--port", "0", "--config", str(config), "--seed", str(seed), *extra],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_pinned(cpu))
-    seen, end = "", time.monotonic() + 60
-    while "listening on udp://" not in seen and time.monotonic() < end:
-        r, _, _ = select.select([p.stdout, p.stderr], [], [], 1.0)
-        for f in r:
-            seen += os.read(f.fileno(), 4096).decode()
-        if p.poll() is not None:
-            raise SystemExit(f"sitl did not start: {seen}")
-    url = next(w for w in seen.split() if w.startswith("udp://"))
-    return p, url
-
-
 def one_flight(plan_path: Path, config: Path, seed: int, out: Path, extra: list[str], fly_extra: list[str],
                cpu: int | None = None, kill_after: float | None = None) -> dict:
     """One flight; with ``kill_after``, the vehicle process is killed (SIGKILL) that many seconds
     after ``lmpc fly`` started, and ``kill_latency_s`` is the time from the kill to its exit."""
-    sitl, url = _start_sitl(config, seed, extra, cpu)
+    sitl, url = spawn(config, "--seed", str(seed), *extra, preexec_fn=_pinned(cpu))
     plan = art.read_plan(plan_path)
     duration = plan.t.size * plan.Ts + 2.0
     kill_latency = None
@@ -81,12 +67,11 @@ def one_flight(plan_path: Path, config: Path, seed: int, out: Path, extra: list[
         if sitl.poll() is None:
             sitl.terminate()
         sitl_out, _ = sitl.communicate(timeout=10)
-    r = fly
     late = host["late"]
     fl = art.read_flight(out)
     e = tracking_errors(fl)
     x = fl.extra
-    return {"rc": r.returncode, "status": fl.status, "reason": fl.status_reason, "steps": int(fl.t.size),
+    return {"rc": fly.returncode, "status": fl.status, "reason": fl.status_reason, "steps": int(fl.t.size),
             "miss_pct": 100.0 * float(np.mean(fl.deadline_miss)) if fl.t.size else 100.0,
             "skipped": int(x.get("steps_skipped", 0)),
             "jitter_us": [1e6 * float(x[k]) for k in ("jitter_median_s", "jitter_p99_s", "jitter_max_s")],

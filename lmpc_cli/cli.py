@@ -314,16 +314,17 @@ def compare(
 
 
 
-def entry() -> None:
+def entry(prog_name: str | None = None) -> None:
     """The ``lmpc`` console script: click's usage errors (a bad option value, a
-    missing argument) become one ``error:`` line with exit code 2, like ours."""
+    missing argument) become one ``error:`` line with exit code 2, like ours.
+    ``prog_name`` names the program in messages (default: from ``sys.argv[0]``)."""
     try:  # recent typer carries its own copy of click
         from typer._click.exceptions import UsageError
     except ImportError:  # pragma: no cover - typer on click
         from click.exceptions import UsageError
 
     try:
-        code = app(standalone_mode=False)
+        code = app(standalone_mode=False, prog_name=prog_name)
     except UsageError as exc:
         ctx = getattr(exc, "ctx", None)
         where = f"{ctx.command_path}: " if ctx is not None else ""

@@ -28,19 +28,19 @@ otherwise) in real time and speaks the wire protocol of ``docs/protocol.md``
 
 It stops cleanly on SIGINT/SIGTERM (when run in the main thread), when
 ``stop_event`` is set or after ``duration`` s, and returns its statistics.
-Run it without the CLI as ``python -m lmpc_cli.sitl --config C --port P``.
+``python -m lmpc_cli.sitl --config C --port P`` is ``lmpc sitl`` by another name.
 """
 
 from __future__ import annotations
 
-import argparse
 import gc
 import heapq
-import json
 import math
+import os
 import select
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -50,7 +50,7 @@ from typing import Callable
 import numpy as np
 
 from .config import ExperimentConfig
-from .errors import ConfigError, LmpcError, RunTimeFailure
+from .errors import ConfigError, RunTimeFailure
 from .plants import link
 from .plants.link import FLAG_ARMED, FLAG_FAILSAFE, MsgType, SequenceFilter
 from .plants.linear import LinearPlant
@@ -510,47 +510,42 @@ def _sendto(sock: socket.socket, data: bytes, addr, st: Counter) -> None:
         st["send_errors"] += 1
 
 
+# ----------------------------------------------------------------------------- as a process
+
+
+def spawn(config, *args: str, timeout: float = 30.0, **popen) -> tuple[subprocess.Popen, str]:
+    """Start ``lmpc sitl --config CONFIG --port 0 ARGS`` as a process of its own.
+
+    Returns (process, URL) once it listens; its stdout (text) carries its
+    statistics as JSON when it stops (SIGTERM or SIGINT: exit code 0). ``popen``
+    goes to :class:`subprocess.Popen` (e.g. ``preexec_fn``).
+
+    Raises
+    ------
+    RunTimeFailure
+        When it does not listen within ``timeout`` s, with what it wrote to stderr.
+    """
+    p = subprocess.Popen([sys.executable, "-m", "lmpc_cli.sitl", "--config", str(config), "--port", "0", *args],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+    seen, end = "", time.monotonic() + timeout
+    while "\n" not in seen.partition("listening on udp://")[2]:  # the whole line
+        left = end - time.monotonic()
+        r, _, _ = select.select([p.stderr], [], [], max(0.0, left))
+        chunk = os.read(p.stderr.fileno(), 4096).decode() if r else ""
+        seen += chunk
+        if left <= 0 or (r and not chunk):
+            p.kill()
+            p.communicate()
+            raise RunTimeFailure(f"lmpc sitl did not start: {seen.strip()!r}")
+    url = next(w for w in seen.split() if w.startswith("udp://"))
+    return p, url
+
+
 # ----------------------------------------------------------------------------- __main__
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m lmpc_cli.sitl``: serve, print the listening URL, then the statistics as JSON."""
-    ap = argparse.ArgumentParser(prog="python -m lmpc_cli.sitl",
-                                 description="Simulated vehicle on the lmpc UDP link (docs/protocol.md).")
-    ap.add_argument("--config", required=True, help="experiment config (YAML)")
-    ap.add_argument("--port", type=int, required=True, help="UDP port (0: any free port)")
-    ap.add_argument("--host", default="127.0.0.1", help="address to listen on")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the noise and the impairment")
-    ap.add_argument("--loss", type=float, default=0.0, help="probability of losing an outgoing state")
-    ap.add_argument("--delay", type=float, default=0.0, help="delay of outgoing states, s")
-    ap.add_argument("--jitter", type=float, default=0.0, help="half-width of the uniform delay jitter, s")
-    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    ap.add_argument("--ideal", action="store_true", help="no repeatable disturbance and no noise")
-    ap.add_argument("--impair-commands", action="store_true", help="impair incoming commands too")
-    ap.add_argument("--failsafe-periods", type=int, default=3)
-    ap.add_argument("--disarm-after", type=float, default=0.5, help="s without commands before disarming")
-    ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority 1..99 (if allowed)")
-    args = ap.parse_args(argv)
-    from .config import load_config
+if __name__ == "__main__":  # pragma: no cover - ``python -m lmpc_cli.sitl ...`` is ``lmpc sitl ...``
+    from .cli import entry
 
-    def ready(h: str, p: int) -> None:
-        print(f"lmpc sitl: listening on udp://{h}:{p}", flush=True)
-
-    try:
-        cfg = load_config(args.config)
-        stats = serve(cfg, args.port, host=args.host, seed=args.seed, loss=args.loss, delay=args.delay,
-                      jitter=args.jitter, duration=args.duration, ideal=args.ideal,
-                      impair_commands=args.impair_commands, failsafe_periods=args.failsafe_periods,
-                      disarm_after_s=args.disarm_after, ready=ready, rt_priority=args.rt_priority)
-    except LmpcError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return 2
-    try:
-        print(json.dumps(stats), flush=True)
-    except BrokenPipeError:  # nobody reads our stdout any more
-        pass
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    sys.argv[1:1] = ["sitl"]
+    entry(prog_name="lmpc")

@@ -395,10 +395,16 @@ def test_impairment_is_seeded_and_has_the_asked_statistics():
     assert d.min() >= 0.001 and d.max() <= 0.003 and abs(d.mean() - 0.002) < 2e-5
 
 
-def test_sitl_main_reports_bad_options(short, capsys):
+def test_sitl_process_reports_bad_options_in_one_line(short):
+    """``python -m lmpc_cli.sitl`` is ``lmpc sitl``: a bad option is one error line, exit 2."""
     path, _, _ = short
-    assert sitl.main(["--config", str(path), "--port", "0", "--loss", "2"]) == 2
-    assert "error: sitl: loss must be in [0, 1), got 2.0" in capsys.readouterr().err
+    r = subprocess.run([sys.executable, "-m", "lmpc_cli.sitl", "--config", str(path), "--port", "0",
+                        "--loss", "2"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stdout == "", (r.returncode, r.stdout, r.stderr)
+    assert r.stderr.startswith("error: lmpc sitl: ") and "--loss" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    with pytest.raises(ConfigError, match=r"sitl: loss must be in \[0, 1\), got 2.0"):
+        sitl.serve(load_config(path), 0, loss=2.0)
 
 
 @REALTIME
@@ -673,16 +679,11 @@ def test_the_vehicle_failsafe_counts_its_own_ticks(short):
 
 @contextlib.contextmanager
 def _sitl_process(config: Path, *args: str):
-    """``python -m lmpc_cli.sitl`` on a free port; yields (process, url, stats filled at exit)."""
-    p = subprocess.Popen([sys.executable, "-m", "lmpc_cli.sitl", "--config", str(config), "--port", "0",
-                          *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    """``lmpc sitl`` on a free port (:func:`sitl.spawn`); yields (process, url, stats filled at exit)."""
+    p, url = sitl.spawn(config, *args)
     stats: dict = {}
     try:
-        r, _, _ = select.select([p.stdout], [], [], 30)
-        line = p.stdout.readline() if r else ""
-        err = p.stderr.read() if p.poll() is not None else ""
-        assert "listening on udp://" in line, f"sitl did not start: {line!r} {err}"
-        yield p, line.split()[-1], stats
+        yield p, url, stats
     finally:
         if p.poll() is None:
             p.terminate()
@@ -692,7 +693,7 @@ def _sitl_process(config: Path, *args: str):
             p.kill()
             out, err = p.communicate()
         if p.returncode == 0:
-            stats.update(json.loads(out.strip().splitlines()[-1]))
+            stats.update(json.loads(out))
         stats["returncode"] = p.returncode
 
 
