@@ -25,6 +25,7 @@ error: a property of the vehicle, not of the link.)
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import select
 import socket
@@ -435,10 +436,8 @@ def test_ctrl_c_aborts_and_disarms_the_vehicle(short, controller, how):
 def test_a_user_model_of_other_dimensions_flies_through_the_link():
     """The quadrotor of configs/quadrotor.yaml (n = 12, m = 4) against the SITL's linear
     vehicle, over the first 2 s of its plan: tracks like the in-process linear plant."""
-    import dataclasses
-
     quad = load_config(CONFIGS / "quadrotor.yaml")
-    quad = dataclasses.replace(quad, safety=dataclasses.replace(quad.safety, state_timeout_periods=20))
+    quad = _with_timeout(quad, 20)
     full = generate(quad)
     K = 200
     plan = dataclasses.replace(full, t=full.t[:K], x=full.x[:K], u=full.u[:K])
@@ -481,13 +480,16 @@ class _ScriptedVehicle:
         self.dropped, self.peer_dims, self._seq = {}, None, 0
         self._session = False
 
-    def _state(self, armed: bool):
+    def _answer(self, x: np.ndarray, armed: bool, stamp: float):
+        """The state message ``x`` (n,) stamped ``stamp``, remembered as the newest (as UdpVehicle)."""
         self._seq += 1
-        k = min(max(self.commands - 1, 0), self.plan.t.size - 1)
-        msg = link.Message(MsgType.STATE, self._seq, 1, time.perf_counter(), FLAG_ARMED if armed else 0,
-                           N, M, self.plan.x[k].copy())
+        msg = link.Message(MsgType.STATE, self._seq, 1, stamp, FLAG_ARMED if armed else 0, N, M, x)
         self.latest, self.latest_time = msg, time.perf_counter()
         return msg
+
+    def _state(self, armed: bool):
+        k = min(max(self.commands - 1, 0), self.plan.t.size - 1)
+        return self._answer(self.plan.x[k].copy(), armed, time.perf_counter())
 
     def send_heartbeat(self, x_init=None):
         self._session = True
@@ -558,16 +560,12 @@ class _PlantVehicle(_ScriptedVehicle):
         self.plant.reset(plan.x[0])
         self.u, self.ticks, self.t0, self.x_true = np.zeros(M), 0, None, []
 
-    def _measured(self, armed: bool):
-        self._seq += 1
-        msg = link.Message(MsgType.STATE, self._seq, 1, self.ticks * self.plan.Ts, FLAG_ARMED if armed else 0,
-                           N, M, self.plant.measure())
-        self.latest, self.latest_time = msg, time.perf_counter()
-        return msg
+    def _state(self, armed: bool):
+        return self._answer(self.plant.measure(), armed, self.ticks * self.plan.Ts)
 
     def poll(self):
         if not self.commands:
-            return self._measured(armed=False)
+            return self._state(armed=False)
         self.polls += 1
         Ts = self.plan.Ts
         if self.t0 is None:  # the first tick after the first command
@@ -579,7 +577,7 @@ class _PlantVehicle(_ScriptedVehicle):
         if self.ticks >= self.blind_from and self.blind_left > 0:
             self.blind_left -= 1
             return None
-        return self._measured(armed=True)
+        return self._state(armed=True)
 
     def send_command(self, u, armed=True):
         super().send_command(u, armed)
@@ -600,12 +598,10 @@ def test_ten_blind_periods_are_flown_on_the_corrected_prediction(short, correcte
     estimate with the model and its filtered one-step error, and tracks within 1.5x of the
     flight that saw every state. With the plain model prediction (the disturbance left out) the
     commands flown blind upset the vehicle: the test shows that case fails the bound."""
-    import dataclasses
-
     _, cfg, plan = short
     if not corrected:
         monkeypatch.setattr(realtime, "update_model_error", lambda w, *a, **k: w)
-    cfg20 = dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, state_timeout_periods=20))
+    cfg20 = _with_timeout(cfg, 20)
     every = _PlantVehicle(plan, cfg, seed=3)
     realtime.fly_udp(plan, "f" * 64, cfg20, FlyOptions(seed=3), "udp://127.0.0.1:9", vehicle=every)
     blind = _PlantVehicle(plan, cfg, seed=3, blind=(120, 10))
@@ -616,10 +612,9 @@ def test_ten_blind_periods_are_flown_on_the_corrected_prediction(short, correcte
     assert (got <= 1.5 * ref) == corrected, (got, ref)
 
 
-def _default_safety(cfg):
-    import dataclasses
-
-    return dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, state_timeout_periods=3))
+def _with_timeout(cfg, periods: int):
+    """``cfg`` with ``safety.state_timeout_periods = periods`` (3 is the default)."""
+    return dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, state_timeout_periods=periods))
 
 
 def test_a_stall_of_the_controller_itself_is_not_a_silent_link(short):
@@ -629,13 +624,15 @@ def test_a_stall_of_the_controller_itself_is_not_a_silent_link(short):
     the stall swallowed are logged as deadline misses, and the flight completes."""
     _, cfg, plan = short
     v = _ScriptedVehicle(plan, stall={50: 0.1}, silent={51})
-    fl = realtime.fly_udp(plan, "d" * 64, _default_safety(cfg), FlyOptions(seed=1), "udp://127.0.0.1:9",
+    fl = realtime.fly_udp(plan, "d" * 64, _with_timeout(cfg, 3), FlyOptions(seed=1), "udp://127.0.0.1:9",
                           vehicle=v)
     assert fl.status == "completed", fl.status_reason
     assert fl.t.size == plan.t.size and v.disarms == realtime.DISARM_REPEAT
     assert fl.extra["steps_skipped"] >= 9 and fl.extra["late_wakeups"] >= 1
     assert fl.extra["deadline_misses"] >= fl.extra["steps_skipped"]
-    assert fl.extra["states_predicted"] >= 1 and fl.extra["deadline_misses_overrun"] <= fl.extra["deadline_misses"]
+    # every skipped step is a miss; the rest are the computed steps that overran
+    assert fl.extra["states_predicted"] >= 1
+    assert fl.extra["deadline_misses"] == fl.extra["steps_skipped"] + fl.extra["deadline_misses_overrun"]
 
 
 @pytest.mark.parametrize("stall", [0.0, 0.1])
@@ -644,7 +641,7 @@ def test_a_vehicle_silent_for_three_ticks_aborts_the_flight(short, stall):
     not): aborted at the third, 'no fresh state', the vehicle told (disarm)."""
     _, cfg, plan = short
     v = _ScriptedVehicle(plan, stall={40: stall}, silent={40, 41, 42})
-    fl = realtime.fly_udp(plan, "e" * 64, _default_safety(cfg), FlyOptions(seed=1), "udp://127.0.0.1:9",
+    fl = realtime.fly_udp(plan, "e" * 64, _with_timeout(cfg, 3), FlyOptions(seed=1), "udp://127.0.0.1:9",
                           vehicle=v)
     assert fl.status == "aborted" and "no fresh state" in fl.status_reason, fl.status_reason
     assert v.polls == 42 and v.disarms == realtime.DISARM_REPEAT
