@@ -17,7 +17,7 @@ from typing import Annotated, Callable, Optional
 import typer
 
 from . import __version__
-from .errors import LmpcError, RunTimeFailure
+from .errors import ConfigError, LmpcError, RunTimeFailure
 
 app = typer.Typer(
     name="lmpc",
@@ -303,14 +303,32 @@ def compare(
     out: Annotated[Path, typer.Option("-o", "--out", help="Folder for compare.md, compare.json and plots.")],
     trials: Annotated[int, typer.Option(min=1, help="Trials with learning per controller.")] = 6,
     controllers: Annotated[str, typer.Option(help="Comma-separated: pmpc, dmpc, dmpc-osqp, lqr.")] = "pmpc,dmpc,lqr",
+    plant: Annotated[str, typer.Option(help="'sim' or 'linear', as lmpc fly --plant.")] = "sim",
+    trajectory: Annotated[Optional[str], typer.Option(
+        help="JSON mapping replacing the config's trajectory section; the variant config is written "
+             "to OUT/config.yaml.")] = None,
+    plot: Annotated[bool, typer.Option(help="Write compare_xy.png.")] = True,
 ) -> None:
     """Fly the experiment with each controller, without and with learning, and tabulate."""
     from .compare import compare_markdown, run_compare
+    from .config import write_config_variant
 
-    names = tuple(c.strip() for c in controllers.split(",") if c.strip())
-    summary = _run(lambda: run_compare(config, out, trials=trials, controllers=names,
-                                       log=lambda msg: typer.echo(msg, err=True)))
-    typer.echo(compare_markdown(summary))
+    def go():
+        path = config
+        if trajectory is not None:
+            try:
+                section = json.loads(trajectory)
+            except json.JSONDecodeError as exc:
+                raise ConfigError(f"--trajectory: not JSON: {exc}") from None
+            if not isinstance(section, dict):
+                raise ConfigError(f"--trajectory: expected a JSON mapping, got {trajectory!r}")
+            out.mkdir(parents=True, exist_ok=True)
+            path = write_config_variant(config, out / "config.yaml", trajectory=section)
+        names = tuple(c.strip() for c in controllers.split(",") if c.strip())
+        return run_compare(path, out, trials=trials, controllers=names, plant=plant, plot=plot,
+                           log=lambda msg: typer.echo(msg, err=True))
+
+    typer.echo(compare_markdown(_run(go)))
 
 
 

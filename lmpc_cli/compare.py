@@ -28,7 +28,6 @@ Box violations reported (inputs are deviations from hover, box
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
@@ -41,8 +40,8 @@ import numpy as np
 from . import artifacts as art
 from . import basis
 from .baselines import CONTROLLERS, decision_variables, make_controller
-from .config import ExperimentConfig, load_config, write_config_variant
-from .errors import ConfigError, LmpcError
+from .config import ExperimentConfig, load_config
+from .errors import ConfigError
 
 Progress = Callable[[int, int], None] | None
 
@@ -192,11 +191,6 @@ def flight_stats(fl: art.Flight, plan: art.Plan, rec: Recorded | None = None) ->
 # ----------------------------------------------------------------------------- configs
 
 
-def write_variant(base: str | Path, out: str | Path, **sections: Any) -> Path:
-    """A validated copy of config ``base`` with sections changed (:func:`config.write_config_variant`)."""
-    return write_config_variant(base, out, **sections)
-
-
 # ----------------------------------------------------------------------------- the comparison
 
 
@@ -293,6 +287,8 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
 
     config_path = Path(config_path)
     out = Path(out_dir)
+    if plant not in ("sim", "linear"):
+        raise ConfigError(f"plant: expected 'sim' or 'linear', got {plant!r}")
     if isinstance(trials, bool) or int(trials) != trials or int(trials) < 1:
         raise ConfigError(f"trials: expected a positive integer, got {trials!r}")
     trials = int(trials)
@@ -456,31 +452,8 @@ def _json_default(o: Any) -> Any:
 # ----------------------------------------------------------------------------- command line
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m lmpc_cli.compare CONFIG OUT [--trials 6] [--controllers pmpc,dmpc,lqr]``."""
-    p = argparse.ArgumentParser(prog="python -m lmpc_cli.compare", description=__doc__.split("\n")[0])
-    p.add_argument("config", type=Path)
-    p.add_argument("out", type=Path)
-    p.add_argument("--trials", type=int, default=6)
-    p.add_argument("--controllers", default="pmpc,dmpc,lqr")
-    p.add_argument("--plant", default="sim", choices=("sim", "linear"))
-    p.add_argument("--trajectory", default=None,
-                   help="JSON mapping replacing the config's trajectory section (a variant config is "
-                        "written to OUT/config.yaml)")
-    p.add_argument("--no-plot", action="store_true")
-    a = p.parse_args(argv)
-    try:
-        config = a.config
-        if a.trajectory is not None:
-            config = write_variant(a.config, a.out / "config.yaml", trajectory=json.loads(a.trajectory))
-        run_compare(config, a.out, trials=a.trials, controllers=a.controllers.split(","),
-                    plant=a.plant, log=lambda s: print(s, flush=True), plot=not a.no_plot)
-    except (LmpcError, json.JSONDecodeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print((a.out / "compare.md").read_text())
-    return 0
+if __name__ == "__main__":  # pragma: no cover - ``python -m lmpc_cli.compare ...`` is ``lmpc compare ...``
+    from .cli import entry
 
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
+    sys.argv[1:1] = ["compare"]
+    entry(prog_name="lmpc")

@@ -316,7 +316,8 @@ def write_config_variant(base: str | Path, out: str | Path, validate: bool = Tru
     absolute so the copy works from any folder. A mapping given for
     ``trajectory`` replaces that section whole; for the other sections it is
     merged into the base's; anything else replaces the section. With
-    ``validate`` the copy is loaded once, so errors name the new file.
+    ``validate`` the copy is loaded once, so errors name the new file, and
+    nothing is written when it does not load; the file is written atomically.
     """
     base = Path(base)
     cfg = yaml.safe_load(base.read_text())
@@ -331,9 +332,12 @@ def write_config_variant(base: str | Path, out: str | Path, validate: bool = Tru
             cfg[key] = {**cfg[key], **value}
         else:
             cfg[key] = value
+    from .artifacts import write_text_atomic
+
     out = Path(out)
+    text = yaml.safe_dump(cfg, sort_keys=False)
+    if validate:  # before writing: a copy that does not load is never left behind
+        load_config_text(text, source=str(out), base_dir=out.resolve().parent)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    if validate:
-        load_config(out)
+    write_text_atomic(out, text)
     return out

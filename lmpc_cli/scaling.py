@@ -95,7 +95,7 @@ def scaling_bench(s_values: Sequence[int] = range(3, 11), horizons: Sequence[int
     """
     from . import __version__
     from .baselines import DMPC, decision_variables
-    from .compare import write_variant
+    from .config import write_config_variant
     from .config import load_config
     from .fly import FlyOptions, fly, tracking_errors
     from .generate import generate
@@ -145,7 +145,7 @@ def scaling_bench(s_values: Sequence[int] = range(3, 11), horizons: Sequence[int
             if s == plan0.s:
                 plan = plan0
             else:
-                pth = write_variant(config, Path(tmp) / f"s{s}.yaml", basis={"s": s})
+                pth = write_config_variant(config, Path(tmp) / f"s{s}.yaml", basis={"s": s})
                 plan = generate(load_config(pth))
             tr = Tracker(plan, c.Q, c.R, solver="gfdg", tol=c.tol, max_iter=c.max_iter)
             tr.step(0, X[0])  # load the compiled kernel outside the timing

@@ -19,7 +19,8 @@ import scipy.linalg
 from lmpc_cli import basis
 from lmpc_cli.baselines import (DMPC, LQR, decision_variables, horizon_steps, make_baseline, make_controller,
                                 plan_disturbance)
-from lmpc_cli.compare import Recorded, between_instants_violation, fly_controller, run_compare, write_variant
+from lmpc_cli.compare import Recorded, between_instants_violation, fly_controller, run_compare
+from lmpc_cli.config import write_config_variant
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.fly import FlyOptions, fly
@@ -34,7 +35,7 @@ SHORT = {"kind": "circle", "diameter": 0.2, "period": 1.0, "lead_in": 0.3, "lead
 @pytest.fixture(scope="module")
 def short(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("baselines")
-    path = write_variant(CONFIGS / "circle.yaml", tmp / "short.yaml", trajectory=SHORT)
+    path = write_config_variant(CONFIGS / "circle.yaml", tmp / "short.yaml", trajectory=SHORT)
     cfg = load_config(path)
     return path, cfg, generate(cfg)
 

@@ -162,3 +162,28 @@ def test_bench_json_structure():
             entry = d[scenario][solver]
             assert entry["n"] > 0 and entry["median_s"] > 0 and entry["p99_s"] >= entry["median_s"]
     assert d["accuracy"]["closed_loop_max_rel_cost_diff_vs_cvxpy"] <= 1e-5
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--trajectory", "{bad"), "--trajectory: not JSON"),
+    (("--trajectory", "[1, 2]"), "--trajectory: expected a JSON mapping"),
+    (("--trajectory", '{"kind": "spiral"}'), "trajectory.kind: expected one of"),
+    (("--plant", "moon"), "plant: expected 'sim' or 'linear', got 'moon'"),
+])
+def test_compare_refuses_bad_options_before_flying(tmp_path, args, message):
+    out = tmp_path / "cmp"
+    line = one_line_error(run("compare", Path("configs/circle.yaml").resolve(), "-o", out, *args))
+    assert message in line, line
+    assert not (out / "pmpc").exists() and not (out / "compare.json").exists()
+    if "JSON" in message:
+        assert not (out / "config.yaml").exists()
+
+
+def test_module_entry_points_are_the_cli(tmp_path):
+    """``python -m lmpc_cli.compare`` / ``lmpc_cli.sitl`` run ``lmpc compare`` / ``lmpc sitl``."""
+    import subprocess
+    import sys
+
+    for module, cmd in (("lmpc_cli.compare", "compare"), ("lmpc_cli.sitl", "sitl")):
+        r = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and f"Usage: lmpc {cmd} " in r.stdout, r.stdout + r.stderr

@@ -6,7 +6,7 @@ import yaml
 
 from lmpc_cli.config import PAPER_Q, PAPER_R, load_config, load_config_text
 from lmpc_cli.errors import ConfigError
-from tests.conftest import write_config
+from tests.conftest import CONFIGS, write_config
 
 
 def test_circle_config_is_the_paper(circle_config):
@@ -108,3 +108,14 @@ def test_top_level_not_mapping(tmp_path):
     p.write_text(yaml.safe_dump([1, 2, 3]))
     with pytest.raises(ConfigError, match="expected a mapping"):
         load_config(p)
+
+
+def test_a_config_variant_that_does_not_load_is_not_written(tmp_path):
+    from lmpc_cli.config import write_config_variant
+
+    out = tmp_path / "variant.yaml"
+    with pytest.raises(ConfigError, match=str(out)):
+        write_config_variant(CONFIGS / "circle.yaml", out, controller={"Ts": -1.0})
+    assert not out.exists()
+    good = write_config_variant(CONFIGS / "circle.yaml", out, controller={"Ts": 0.005})
+    assert load_config(good).controller.Ts == 0.005
