@@ -79,7 +79,7 @@ def test_discretize_matches_cont2discrete_and_simulation():
 
 def test_kf_scalar_constant_measurements_Q0_equals_batch_posterior():
     # x[k+1] = a x[k] + b u[k] + g v[k] + n; z[k] = c for every k and trial.
-    a, b, g, Ts = 0.9, 0.3, 0.05, 0.01
+    a, b, g = 0.9, 0.3, 0.05
     P0, R, c, K, N = 2.0, 1e-4, 0.02, 6, 7
     rng = np.random.default_rng(1)
     Ad, Bd, Gd = np.array([[a]]), np.array([[b]]), np.array([[g]])

@@ -5,7 +5,6 @@ to each command; only clean errors may come out.
 """
 
 import h5py
-import numpy as np
 import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings

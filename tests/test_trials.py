@@ -6,7 +6,6 @@ fly a 3 s circle for three trials to keep the suite fast.
 """
 
 import numpy as np
-import pytest
 
 from lmpc_cli import artifacts as art
 from lmpc_cli.fly import tracking_errors
