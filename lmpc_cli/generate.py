@@ -21,6 +21,11 @@ solve, so all equalities hold to rounding error.
 With ``beta > 0`` the integrand of (13) is weighted by e^{-2 beta t}, which
 keeps the problem's form (Gramian and projections of the weighted basis; see
 ../shared/notes/generation.md); ``beta = 0`` is the paper's fit.
+
+Cost: every interval touches only the desired samples inside its window
+(found by bisection, :class:`_WindowLookup`), so generation time is linear in
+the number of intervals N; N above ``max_intervals`` (default
+:data:`MAX_INTERVALS`) is refused before any work.
 """
 
 from __future__ import annotations
@@ -34,23 +39,36 @@ import numpy as np
 from . import basis
 from .artifacts import Learned, Plan
 from .config import ExperimentConfig
-from .errors import ArtifactError, InfeasibleError
+from .errors import ArtifactError, ConfigError, InfeasibleError
 from .problem import dynamics_matrices
 from .trajectories import Desired, desired_from_mapping
 
+#: Largest number of intervals N generated unless the caller allows more: 20 min of
+#: trajectory at the paper's T = 0.05 s, about a minute of generation on a small machine
+#: (``benchmarks/generation_time.py``). Each interval is one QP of (19)-(23).
+MAX_INTERVALS = 24_000
+
+#: calls of ``progress`` per generation, at most (plus the first and the last)
+PROGRESS_STEPS = 200
+
 
 def generate(cfg: ExperimentConfig, learned: Learned | None = None,
-             progress: Callable[[int, int], None] | None = None) -> Plan:
+             progress: Callable[[int, int], None] | None = None,
+             max_intervals: int | None = MAX_INTERVALS) -> Plan:
     """Generate the feasible plan of a config, interval by interval.
 
     Parameters
     ----------
     cfg : the validated experiment configuration
     learned : an ``lmpc.learned`` estimate; its eta_v enters the dynamics as (40)
-    progress : optional callable(done, total) called after each interval
+    progress : optional callable(done, total): called with (0, N) before the first
+        interval, then every N / PROGRESS_STEPS intervals (rounded up) and after the last
+    max_intervals : refuse plans of more intervals than this (None: no limit);
+        default :data:`MAX_INTERVALS`
 
     Raises
     ------
+    ConfigError : the trajectory needs more than ``max_intervals`` intervals
     InfeasibleError : naming the interval and the binding constraint
     """
     t_start = time.perf_counter()
@@ -60,7 +78,9 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     desired = desired_from_mapping(cfg.trajectory, model.state_names, base_dir=cfg.base_dir)
     steps = int(round(T / Ts))
     N = max(int(math.ceil(desired.duration / T - 1e-9)), 1)
-    spec = desired.specified
+    check_size(N, T, max_intervals, cfg.source)
+    lookup = _WindowLookup(desired)
+    spec = lookup.specified
     Q_bar = gen.Q_bar.copy()
     Q_bar[~spec, :] = 0.0
     Q_bar[:, ~spec] = 0.0
@@ -94,10 +114,13 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     x_b = np.zeros((N, n))
     x0_des = np.nan_to_num(desired.x[0], nan=0.0)
     n_box = 0
+    every = max(1, -(-N // PROGRESS_STEPS))
+    if progress is not None:
+        progress(0, N)
     for j in range(N):
         t_j = j * T
-        x_b[j, offsets] = desired.at(np.array([t_j + W]))[0, offsets]
-        Xbar = _window_projection(desired, t_j, W, x_b[j], spec, s, lam, gen.beta)  # (n, s)
+        x_b[j, offsets] = lookup.at(np.array([t_j + W]))[0, offsets]
+        Xbar = _window_projection(lookup, t_j, W, x_b[j], s, lam, gen.beta)  # (n, s)
         c_x = (Q_bar @ Xbar).reshape(-1)  # (Q_bar kron I_s) vec(Xbar)
         ev = eta_v_all[j]
         f = S_u.T @ (QJ @ (S_v @ ev) - c_x)
@@ -115,7 +138,7 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
         n_box += int(np.any(np.isclose(F @ eu, lb, atol=1e-9) | np.isclose(F @ eu, ub, atol=1e-9)))
         eta_u[j] = eu
         eta_x[j] = S_u @ eu + S_v @ ev
-        if progress is not None:
+        if progress is not None and ((j + 1) % every == 0 or j + 1 == N):
             progress(j + 1, N)
 
     t = np.arange(N * steps) * Ts
@@ -150,7 +173,47 @@ def check_learned(learned: Learned, cfg: ExperimentConfig, K: int) -> None:
                             f"this plan has {K}")
 
 
-def _window_projection(desired: Desired, t_j: float, W: float, x_b: np.ndarray, spec: np.ndarray,
+def check_size(N: int, T: float, max_intervals: int | None, source: str = "config") -> None:
+    """Refuse a plan of more than ``max_intervals`` intervals before any work (None: no limit)."""
+    if max_intervals is not None and N > max_intervals:
+        raise ConfigError(f"{source}: trajectory: {N} intervals of T = {T:g} s ({N * T:g} s) exceed the "
+                          f"limit of {max_intervals} intervals ({max_intervals * T:g} s); shorten the "
+                          "trajectory or raise the limit (generation.max_intervals)")
+
+
+class _WindowLookup:
+    """The desired trajectory prepared for one lookup per interval in O(log K + samples used).
+
+    :meth:`Desired.at` scans every sample on each call (the ``specified`` mask, and
+    strided columns copied for ``np.interp``), which made generation quadratic in the
+    duration. Here the mask and the contiguous columns are computed once; ``at``
+    interpolates exactly as :meth:`Desired.at` (the same ``np.interp`` on the same
+    values), and ``inside`` bisects for the samples strictly inside a window.
+    """
+
+    def __init__(self, desired: Desired):
+        self.t = np.ascontiguousarray(desired.t, dtype=float)
+        self.n = desired.x.shape[1]
+        self.specified = desired.specified
+        self.idx = np.flatnonzero(self.specified)
+        self.cols = [np.ascontiguousarray(desired.x[:, i], dtype=float) for i in self.idx]
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """Linear interpolation at times ``t`` (held beyond the ends): (len(t), n), NaN where unspecified."""
+        t = np.asarray(t, dtype=float)
+        out = np.full((t.size, self.n), np.nan)
+        for i, col in zip(self.idx, self.cols):
+            out[:, i] = np.interp(t, self.t, col)
+        return out
+
+    def inside(self, a: float, b: float) -> np.ndarray:
+        """The sample times in the open interval (a, b) (``self.t`` is strictly increasing)."""
+        lo = int(np.searchsorted(self.t, a, side="right"))
+        hi = int(np.searchsorted(self.t, b, side="left"))
+        return self.t[lo:max(lo, hi)]
+
+
+def _window_projection(desired: _WindowLookup, t_j: float, W: float, x_b: np.ndarray,
                        s: int, lam: float, beta: float) -> np.ndarray:
     r"""(n, s) rows ``int_0^W e^{-2 beta t} xbar_j,i(t) tau(t) dt`` for the specified states, eq. (16).
 
@@ -158,11 +221,11 @@ def _window_projection(desired: Desired, t_j: float, W: float, x_b: np.ndarray, 
     desired samples and held after the last one; zero rows for unspecified states.
     """
     eps = 1e-9 * max(1.0, t_j + W)  # keep samples off the ends: t - t_j must stay increasing
-    inside = desired.t[(desired.t > t_j + eps) & (desired.t < t_j + W - eps)]
+    inside = desired.inside(t_j + eps, t_j + W - eps)
     tw = np.concatenate([[t_j], inside, [t_j + W]])
     xw = desired.at(tw)
-    out = np.zeros((desired.x.shape[1], s))
-    idx = np.flatnonzero(spec)
+    out = np.zeros((desired.n, s))
+    idx = desired.idx
     if idx.size:
         out[idx] = basis.piecewise_linear_projection(tw - t_j, xw[:, idx] - x_b[idx], s, lam, beta)
     return out

@@ -170,3 +170,94 @@ def test_other_built_in_shapes(tmp_path, circle_config, traj):
     _check_residuals(plan)
     if traj["kind"] != "step":  # a step cannot be followed exactly; smooth shapes can
         assert plan.stats["rms_xy_task_m"] <= 2e-3
+
+
+# ----------------------------------------------------------------------------- cost and size (issue 16)
+
+
+@pytest.mark.parametrize("case", ["circle", "irregular"])
+def test_window_lookup_matches_the_desired_trajectory(case):
+    """The per-interval lookup gives exactly what Desired.at and the sample mask give."""
+    from lmpc_cli.generate import _WindowLookup
+    from lmpc_cli.trajectories import Desired, desired_from_mapping
+
+    names = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "wx", "wy", "wz")
+    if case == "circle":
+        d = desired_from_mapping({"kind": "circle", "period": 3.0, "lead_in": 0.5, "lead_out": 0.7}, names)
+    else:  # irregular samples, a NaN (unspecified) state
+        rng = np.random.default_rng(3)
+        t = np.concatenate([[0.0], np.cumsum(rng.uniform(1e-4, 0.2, 400))])
+        x = rng.normal(size=(t.size, 12))
+        x[:, 5] = np.nan
+        d = Desired(t, x, (0.0, float(t[-1])))
+    lk = _WindowLookup(d)
+    np.testing.assert_array_equal(lk.specified, d.specified)
+    probe = np.concatenate([np.linspace(-1.0, d.duration + 1.0, 997), d.t[::37]])
+    np.testing.assert_array_equal(lk.at(probe), d.at(probe))
+    for a in np.linspace(-0.5, d.duration + 0.5, 41):
+        for w in (1e-6, 0.05, 1.25, 10.0):
+            np.testing.assert_array_equal(lk.inside(a, a + w), d.t[(d.t > a) & (d.t < a + w)])
+
+
+def test_generation_touches_the_whole_trajectory_a_fixed_number_of_times(tmp_path, circle_config, monkeypatch):
+    """Per-interval work must not scan every desired sample (that made generation quadratic in the
+    duration: 30 s took 2.2 s, 240 s 104 s). Whole-trajectory scans are counted for two durations;
+    they must not grow with N. Times are measured by benchmarks/generation_time.py."""
+    from lmpc_cli import trajectories
+
+    calls = {"at": 0, "specified": 0}
+    at, spec = trajectories.Desired.at, trajectories.Desired.specified.fget
+
+    def counted_at(self, t):
+        calls["at"] += 1
+        return at(self, t)
+
+    def counted_spec(self):
+        calls["specified"] += 1
+        return spec(self)
+
+    monkeypatch.setattr(trajectories.Desired, "at", counted_at)
+    monkeypatch.setattr(trajectories.Desired, "specified", property(counted_spec))
+    counts = []
+    for revs in (0.5, 2.0):
+        cfg = load_config(write_config(tmp_path, circle_config, trajectory={
+            "kind": "circle", "period": 2.0, "revolutions": revs, "lead_in": 0.2, "lead_out": 0.2}))
+        calls.update(at=0, specified=0)
+        plan = generate(cfg)
+        counts.append((plan.N, dict(calls)))
+    (n1, c1), (n2, c2) = counts
+    assert n2 > 3 * n1
+    assert c1 == c2, counts
+
+
+@pytest.mark.parametrize("limit", [1, 10, 169])
+def test_too_many_intervals_are_refused_before_any_work(circle_config, monkeypatch, limit):
+    """The circle has 170 intervals: any smaller limit is a one-line ConfigError naming the config."""
+    import lmpc_cli.generate as gen
+
+    monkeypatch.setattr(gen, "_solve_interval", lambda *a: pytest.fail("work started"))
+    with pytest.raises(ConfigError, match=rf"circle\.yaml: trajectory: 170 intervals .* limit of {limit} "
+                                          r"intervals.*generation\.max_intervals") as exc:
+        generate(load_config(circle_config), max_intervals=limit)
+    assert "\n" not in str(exc.value)
+
+
+def test_the_default_limit_refuses_a_long_trajectory(tmp_path, circle_config, monkeypatch):
+    import lmpc_cli.generate as gen
+
+    monkeypatch.setattr(gen, "_solve_interval", lambda *a: pytest.fail("work started"))
+    cfg = load_config(write_config(tmp_path, circle_config, trajectory={
+        "kind": "pulse", "duration": gen.MAX_INTERVALS * 0.05 + 1.0}))
+    with pytest.raises(ConfigError, match=f"limit of {gen.MAX_INTERVALS} intervals"):
+        generate(cfg)
+
+
+def test_progress_is_reported_from_start_to_end_and_bounded(tmp_path, circle_config, monkeypatch):
+    import lmpc_cli.generate as gen
+
+    monkeypatch.setattr(gen, "PROGRESS_STEPS", 7)
+    seen = []
+    plan = generate(load_config(circle_config), progress=lambda done, total: seen.append((done, total)))
+    assert seen[0] == (0, plan.N) and seen[-1] == (plan.N, plan.N)
+    assert all(t == plan.N for _, t in seen) and all(a < b for (a, _), (b, _) in zip(seen, seen[1:]))
+    assert len(seen) <= 7 + 2
