@@ -48,7 +48,7 @@ from .trajectories import Desired, desired_from_mapping
 #: (``benchmarks/generation_time.py``). Each interval is one QP of (19)-(23).
 MAX_INTERVALS = 24_000
 
-#: calls of ``progress`` per generation, at most (plus the first and the last)
+#: calls of ``progress`` per generation, at most (plus one after the last interval)
 PROGRESS_STEPS = 200
 
 
@@ -61,8 +61,8 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     ----------
     cfg : the validated experiment configuration
     learned : an ``lmpc.learned`` estimate; its eta_v enters the dynamics as (40)
-    progress : optional callable(done, total): called with (0, N) before the first
-        interval, then every N / PROGRESS_STEPS intervals (rounded up) and after the last
+    progress : optional callable(done, total): called every N / PROGRESS_STEPS intervals
+        (rounded up) and after the last one
     max_intervals : refuse plans of more intervals than this (None: no limit);
         default :data:`MAX_INTERVALS`
 
@@ -115,8 +115,6 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     x0_des = np.nan_to_num(desired.x[0], nan=0.0)
     n_box = 0
     every = max(1, -(-N // PROGRESS_STEPS))
-    if progress is not None:
-        progress(0, N)
     for j in range(N):
         t_j = j * T
         x_b[j, offsets] = lookup.at(np.array([t_j + W]))[0, offsets]

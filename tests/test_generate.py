@@ -258,6 +258,6 @@ def test_progress_is_reported_from_start_to_end_and_bounded(tmp_path, circle_con
     monkeypatch.setattr(gen, "PROGRESS_STEPS", 7)
     seen = []
     plan = generate(load_config(circle_config), progress=lambda done, total: seen.append((done, total)))
-    assert seen[0] == (0, plan.N) and seen[-1] == (plan.N, plan.N)
+    assert seen[0] == (-(-plan.N // 7), plan.N) and seen[-1] == (plan.N, plan.N)
     assert all(t == plan.N for _, t in seen) and all(a < b for (a, _), (b, _) in zip(seen, seen[1:]))
-    assert len(seen) <= 7 + 2
+    assert len(seen) <= 7 + 1
