@@ -22,7 +22,7 @@ OUT ?= runs/circle
 CONFIG_DEPS ?= $(wildcard $(dir $(CONFIG))flying_platform.yaml)
 LMPC_FLAGS ?= -q
 
-.PHONY: all setup test demo trials report bench clean-runs FORCE
+.PHONY: all setup test demo trials report bench clean-runs mutants FORCE
 all: test
 
 setup: $(STAMP)
@@ -86,5 +86,30 @@ report: $(STAMP)
 
 clean-runs:
 	rm -rf runs
+
+# --- mutation testing (docs/testing.md) -----------------------------------------------------
+# mutmut over the core modules ([tool.mutmut] in pyproject.toml), in a copy of the tree under
+# build/mutation, ONE worker (the machine is shared), numba hidden so that the numpy kernel runs
+# (numba cannot compile mutmut's trampolines). Prints the kill rate per module and overall.
+MUTATION_DIR ?= build/mutation
+mutants: $(STAMP)
+	@$(PY) -c 'import mutmut' 2>/dev/null || $(PY) -m pip install -q -e ".[mutation]"
+	@rm -rf $(MUTATION_DIR) && mkdir -p $(MUTATION_DIR)/tree $(MUTATION_DIR)/nonumba/numba
+	@git ls-files -co --exclude-standard | grep -v '^benchmarks/' | tar cf - -T - | tar xf - -C $(MUTATION_DIR)/tree
+	@echo 'raise ImportError("numba hidden for mutation testing")' > $(MUTATION_DIR)/nonumba/numba/__init__.py
+	@echo "mutmut: one worker, log in $(MUTATION_DIR)/tree/mutmut.log"
+	@cd $(MUTATION_DIR)/tree && start=$$(date +%s) && \
+	  PYTHONPATH=$(abspath $(MUTATION_DIR))/nonumba $(abspath $(VENV))/bin/mutmut run --max-children 1 \
+	    > mutmut.log 2>&1; rc=$$?; \
+	  echo "mutmut run: exit $$rc, wall time $$(( $$(date +%s) - start )) s"; \
+	  $(abspath $(VENV))/bin/mutmut results --all true 2>/dev/null > results.txt; \
+	  $(abspath $(PY)) -c 'import re, collections; \
+	    c = collections.defaultdict(collections.Counter); \
+	    pat = re.compile(r"\s*(lmpc_cli(?:\.\w+)*?)\.x[_\u01c1].*?: (.*)"); \
+	    [c[m.group(1)].update([m.group(2).strip()]) for m in map(pat.match, open("results.txt")) if m]; \
+	    c["all"] = sum(c.values(), collections.Counter()); \
+	    print("%-30s %7s %6s %6s  %s" % ("module", "killed", "total", "rate", "not killed")); \
+	    [print("%-30s %7d %6d %5.1f%%  %s" % (k, v["killed"], sum(v.values()), 100.0 * v["killed"] / sum(v.values()), \
+	      dict(x for x in v.items() if x[0] != "killed"))) for k, v in c.items() if sum(v.values())]'
 
 FORCE:

@@ -162,3 +162,37 @@ def test_file_samples_shifted_by_the_lead_in_and_held(tmp_path):
 def test_bad_direction_is_refused():
     with pytest.raises(ConfigError, match="direction"):
         _des(kind="circle", direction="clockwise")
+
+
+@pytest.mark.parametrize("kind", ["circle", "figure8", "pulse", "step"])
+@pytest.mark.parametrize("lead_in, lead_out", [(0.0, 0.0), (0.25, 0.4), (0.0004, 0.0004)])
+def test_time_grid_is_strictly_increasing_with_1ms_leads(kind, lead_in, lead_out):
+    """Sample times start at 0, increase strictly (no sample repeated at a lead's edge), are
+    DT_FINE apart in the leads (one sample for a lead shorter than DT_FINE / 2), end at the
+    duration; z and yaw are 0 (specified) for every built-in shape."""
+    d = _des(kind=kind, lead_in=lead_in, lead_out=lead_out)
+    assert d.t[0] == 0.0 and np.all(np.diff(d.t) > 0)
+    t0, t1 = d.t_task
+    assert t0 == pytest.approx(lead_in) and d.duration == pytest.approx(t1 + lead_out)
+    n_in = int(np.sum(d.t < t0 - 1e-12))
+    n_out = int(np.sum(d.t > t1 + 1e-12))
+    assert n_in == (0 if lead_in == 0 else max(round(lead_in / DT_FINE), 1))
+    assert n_out == (0 if lead_out == 0 else max(round(lead_out / DT_FINE), 1))
+    if n_out > 1:
+        np.testing.assert_allclose(np.diff(d.t[-n_out - 1:]), lead_out / n_out, rtol=1e-9)
+    np.testing.assert_allclose(d.x[:, [IZ, IYAW]] if kind != "step" else d.x[:, [IYAW]], 0.0, atol=0.0)
+    assert {IX, IY, IZ, IYAW} <= set(np.flatnonzero(d.specified))
+
+
+def test_shape_defaults():
+    """Defaults of the built-in shapes (trajectories._shape): figure 8 0.2 m wide in 8 s; pulse
+    0.1 m on x in 2 s; step of zero size held 2 s; the circle's are the paper's (see above)."""
+    f8 = _des(kind="figure8")
+    assert f8.duration == pytest.approx(8.0)
+    assert np.ptp(f8.x[:, IX]) == pytest.approx(0.2, abs=1e-9)
+    p = _des(kind="pulse")
+    assert p.duration == pytest.approx(2.0)
+    assert np.max(p.x[:, IX]) == pytest.approx(0.1, abs=1e-12) and np.all(p.x[:, [IY, IZ]] == 0.0)
+    s = _des(kind="step", dx=0.1)
+    assert s.duration == pytest.approx(2.0)
+    np.testing.assert_allclose(s.x[-1, [IX, IY, IZ]], [0.1, 0.0, 0.0], atol=0.0)
