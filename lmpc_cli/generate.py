@@ -54,7 +54,7 @@ PROGRESS_STEPS = 200
 
 def generate(cfg: ExperimentConfig, learned: Learned | None = None,
              progress: Callable[[int, int], None] | None = None,
-             max_intervals: int | None = MAX_INTERVALS) -> Plan:
+             max_intervals: int | None | str = "config") -> Plan:
     """Generate the feasible plan of a config, interval by interval.
 
     Parameters
@@ -63,8 +63,8 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     learned : an ``lmpc.learned`` estimate; its eta_v enters the dynamics as (40)
     progress : optional callable(done, total): called every N / PROGRESS_STEPS intervals
         (rounded up) and after the last one
-    max_intervals : refuse plans of more intervals than this (None: no limit);
-        default :data:`MAX_INTERVALS`
+    max_intervals : refuse plans of more intervals than this (None: no limit); by default
+        ``cfg.generation.max_intervals`` if the config has that key, else :data:`MAX_INTERVALS`
 
     Raises
     ------
@@ -78,6 +78,8 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     desired = desired_from_mapping(cfg.trajectory, model.state_names, base_dir=cfg.base_dir)
     steps = int(round(T / Ts))
     N = max(int(math.ceil(desired.duration / T - 1e-9)), 1)
+    if max_intervals == "config":
+        max_intervals = getattr(gen, "max_intervals", MAX_INTERVALS)
     check_size(N, T, max_intervals, cfg.source)
     lookup = _WindowLookup(desired)
     spec = lookup.specified

@@ -155,9 +155,14 @@ def load(text: str, source: str, max_alias_nodes: int = MAX_ALIAS_NODES, max_dep
     if len(text) > max_chars:
         raise ConfigError(f"{source}: YAML document of {len(text)} characters is longer than the limit "
                           f"of {max_chars}")
-    loader = _Loader(text, source, max_alias_nodes, max_depth)
+    loader = None
     try:
+        loader = _Loader(text, source, max_alias_nodes, max_depth)  # checks the characters
         return loader.get_single_data()
+    except yaml.reader.ReaderError as exc:
+        line = text.count("\n", 0, max(exc.position, 0)) + 1
+        raise ConfigError(f"{source}: YAML syntax error at line {line}: unacceptable character "
+                          f"#x{exc.character if isinstance(exc.character, int) else 0:04x}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
@@ -167,7 +172,8 @@ def load(text: str, source: str, max_alias_nodes: int = MAX_ALIAS_NODES, max_dep
     except RecursionError:  # not reachable within MAX_DEPTH; kept so that no traceback escapes
         raise ConfigError(f"{source}: YAML nesting too deep") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 # ----------------------------------------------------------------------------- error messages

@@ -261,3 +261,16 @@ def test_progress_is_reported_from_start_to_end_and_bounded(tmp_path, circle_con
     assert seen[0] == (-(-plan.N // 7), plan.N) and seen[-1] == (plan.N, plan.N)
     assert all(t == plan.N for _, t in seen) and all(a < b for (a, _), (b, _) in zip(seen, seen[1:]))
     assert len(seen) <= 7 + 1
+
+
+def test_the_limit_comes_from_the_config_when_it_has_one(circle_config, monkeypatch):
+    """generation.max_intervals (once config.py has the key) is the default limit."""
+    import lmpc_cli.generate as gen
+
+    cfg = load_config(circle_config)
+    g = cfg.generation
+    fields = {f.name: getattr(g, f.name) for f in dataclasses.fields(g)}
+    with_key = type("G", (), {**fields, "max_intervals": 100})
+    monkeypatch.setattr(gen, "_solve_interval", lambda *a: pytest.fail("work started"))
+    with pytest.raises(ConfigError, match="limit of 100 intervals"):
+        generate(dataclasses.replace(cfg, generation=with_key))

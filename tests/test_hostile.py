@@ -11,6 +11,7 @@ by hypothesis for every reader.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import inspect
 import os
 import resource
@@ -562,32 +563,65 @@ def test_outputs_follow_the_umask(tmp_path, umask):
 
 
 def _wired(module: str) -> bool:
-    import importlib
-
     return "check_output" in inspect.getsource(importlib.import_module(module))
+
+
+@pytest.fixture
+def cli_inputs(tmp_path, base) -> dict:
+    """A config, a plan, a flight and an estimate as inputs of the stages; plus links to them."""
+    from tests.conftest import write_config
+
+    d = {"cfg": write_config(tmp_path, CONFIGS / "circle.yaml")}
+    for kind in ("plan", "flight", "learned"):
+        d[kind] = _copy(base, kind, tmp_path / f"{kind}.h5")
+    d["fifo"] = tmp_path / "out.fifo"
+    os.mkfifo(d["fifo"])
+    d["hard"] = tmp_path / "hard.h5"
+    os.link(d["plan"], d["hard"])
+    d["soft"] = tmp_path / "soft.yaml"
+    d["soft"].symlink_to(d["cfg"])
+    d["alias"] = tmp_path / "." / "flight.h5"
+    return d
 
 
 @pytest.mark.skipif(not _wired("lmpc_cli.stages"), reason="stages do not call artifacts.check_output yet")
 @pytest.mark.parametrize("args", [
-    ["generate", "{cfg}", "-o", "{cfg}"],
-    ["generate", "{cfg}", "-o", "/dev/null"],
-    ["generate", "{cfg}", "-o", "{fifo}"],
+    ["generate", "{cfg}", "-o", "{cfg}"], ["generate", "{cfg}", "-o", "{soft}"],
+    ["generate", "{cfg}", "-o", "/dev/null"], ["generate", "{cfg}", "-o", "{fifo}"],
+    ["generate", "{cfg}", "--disturbance", "{learned}", "-o", "{learned}"],
+    ["fly", "{plan}", "-o", "{hard}"], ["fly", "{plan}", "-o", "/proc/self/fd/1"],
+    ["fly", "{plan}", "--config", "{cfg}", "-o", "{soft}"],
+    ["learn", "{flight}", "-o", "{alias}"], ["learn", "{flight}", "--prior", "{learned}", "-o", "{learned}"],
+    ["learn", "{flight}", "-o", "/dev/stdout"],
 ])
-def test_cli_refuses_bad_outputs_before_any_work(tmp_path, args, monkeypatch):
-    import lmpc_cli.generate as gen
+def test_cli_refuses_bad_outputs_before_any_work(cli_inputs, args, monkeypatch):
+    import lmpc_cli.artifacts as a
 
-    from tests.conftest import write_config
-
-    cfg = write_config(tmp_path, CONFIGS / "circle.yaml")
-    text = cfg.read_text()
-    fifo = tmp_path / "out.fifo"
-    os.mkfifo(fifo)
-    monkeypatch.setattr(gen, "generate", lambda *a, **k: pytest.fail("work started"))
-    r = runner.invoke(app, [a.format(cfg=cfg, fifo=fifo) for a in args], catch_exceptions=False)
+    before = {k: v.read_bytes() for k, v in cli_inputs.items() if k not in ("fifo",)}
+    for reader in ("read_plan", "read_flight", "read_learned"):  # work starts with reading the inputs
+        monkeypatch.setattr(a, reader, lambda *x, **k: pytest.fail("work started"))
+    r = runner.invoke(app, [x.format(**cli_inputs) for x in args], catch_exceptions=False)
     assert r.exit_code == 2, r.output
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), r.output
-    assert cfg.read_text() == text and fifo.is_fifo()
+    assert {k: v.read_bytes() for k, v in cli_inputs.items() if k != "fifo"} == before
+    assert cli_inputs["fifo"].is_fifo()
+
+
+@pytest.mark.skipif("safe_yaml" not in inspect.getsource(importlib.import_module("lmpc_cli.config")),
+                    reason="config.py does not use safe_yaml yet")
+@pytest.mark.parametrize("where", ["top", "model"])
+def test_a_bomb_in_an_embedded_config_is_refused_quickly(base, tmp_path, where):
+    from lmpc_cli.stages import config_of
+
+    p = _copy(base, "plan", tmp_path / "bomb.h5")
+    with h5py.File(p, "a") as f:
+        f.attrs["config"] = laughs(9, 10, where)
+    t0 = time.perf_counter()
+    with bounded_memory(50 * 2**20):
+        with pytest.raises(LmpcError, match="aliases expand") as exc:
+            config_of(p, art.read_plan(p).config_yaml)
+    assert str(p) in str(exc.value) and time.perf_counter() - t0 < 1.0
 
 
 # ----------------------------------------------------------------------------- YAML (item 4)
@@ -639,7 +673,8 @@ def test_non_plain_tags_are_refused(doc, tag):
 
 @pytest.mark.parametrize("doc,match", [("x: &a [1, *a]", "recursive"), ("a: 1\nb: 2\na: 3", "line 3: duplicate key 'a'"),
                                        ("n: " + "9" * 5000, "cannot read the value"),
-                                       ("[1, 2", "syntax error"), ("x: *nope", "syntax error")])
+                                       ("[1, 2", "syntax error"), ("x: *nope", "syntax error"),
+                                       ("a: 1\nb: \x1f", "line 2: unacceptable character #x001f")])
 def test_other_refusals_name_the_source_and_line(doc, match):
     with pytest.raises(ConfigError, match=match) as exc:
         safe_yaml.load(doc, "c.yaml")
@@ -696,3 +731,29 @@ def test_brief_is_bounded():
         assert time.perf_counter() - t0 < 0.05
     assert safe_yaml.brief([1, "a", None, 2.5]) == "[1, 'a', None, 2.5]"
     assert safe_yaml.brief({"a": (1, 2)}) == "{'a': (1, 2)}"
+
+
+def _has_date(x) -> bool:
+    import datetime
+
+    if isinstance(x, (datetime.date, datetime.datetime)):
+        return True
+    if isinstance(x, dict):
+        return any(_has_date(k) or _has_date(v) for k, v in x.items())
+    return isinstance(x, list) and any(_has_date(v) for v in x)
+
+
+@settings(max_examples=200, deadline=None)
+@given(text=st.text(alphabet="[]{}:,&*!-?<= \n'\"ab01.#|>%@", max_size=60))
+def test_random_yaml_loads_as_pyyaml_or_is_a_config_error(text):
+    try:
+        got = safe_yaml.load(text, "c.yaml")
+    except ConfigError as exc:
+        assert str(exc).startswith("c.yaml: ") and "\n" not in str(exc)
+        return
+    try:
+        expected = yaml.safe_load(text)
+    except (yaml.YAMLError, RecursionError, ValueError):
+        return  # PyYAML fails where this loader reads plain strings (`=`, dates)
+    if not _has_date(expected):
+        assert repr(got) == repr(expected)
