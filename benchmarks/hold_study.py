@@ -1,19 +1,22 @@
-"""How the disturbed vehicle takes a held command: the in-process flight with one stall.
+"""How the disturbed vehicle takes a held command: in-process flights with one stall.
 
-The flight of ``lmpc fly`` (simulated vehicle, same seed), except that from
-step k0 on the controller is silent for H periods and the vehicle holds the
-last command, as it does when the controller's process or the link stalls.
-Prints the RMS xy error against the plan and the error at the end, per
-(k0, H). A stall of the same length costs little mid-flight, but right after
-the start, before the controller has leaned into the disturbance, a long one
-puts the disturbed Flying Platform of ``configs/circle.yaml`` into a second
-equilibrium ~150 mm off the path, where it stays. The baselines (clipped LQR,
-dmpc) recover from the same stall, and without the disturbance (``--ideal``)
-the parametrized MPC does too.
+The flight of ``lmpc fly --hold T0:N`` (simulated vehicle, same seed): the
+controller is silent for N periods from T0 and the command in force stays
+applied, as when the controller's process or the link stalls. Prints the RMS
+xy error against the plan, its excess over the unheld flight, and the largest
+distance between the held and the unheld flight over the last second, per
+(controller, T0, N).
+
+With the paper's online law (``--s 5 --t-constraints gauss-laguerre``), a
+stall right after the start, before the controller has leaned into the
+disturbance, put the disturbed Flying Platform of ``configs/circle.yaml``
+into a second equilibrium ~150 mm off the path; with the default online
+basis (README, "Design choices") it recovers like the baselines.
 
     .venv/bin/python benchmarks/hold_study.py configs/circle.yaml
-    .venv/bin/python benchmarks/hold_study.py configs/circle.yaml --k0 1 --hold 0 12 \
+    .venv/bin/python benchmarks/hold_study.py configs/circle.yaml --t0 0.01 --hold 12 \\
         --controller pmpc lqr dmpc-osqp
+    .venv/bin/python benchmarks/hold_study.py configs/circle.yaml --s 5 --t-constraints gauss-laguerre
 """
 
 from __future__ import annotations
@@ -23,48 +26,60 @@ from pathlib import Path
 
 import numpy as np
 
+from lmpc_cli.baselines import make_controller
 from lmpc_cli.config import load_config
-from lmpc_cli.fly import FlyOptions, make_controller, make_plant
+from lmpc_cli.fly import FlyOptions, fly
 from lmpc_cli.generate import generate
 
 
-def flight_with_hold(plan, cfg, k0: int, hold: int, seed: int, controller: str = "pmpc",
-                     ideal: bool = False) -> tuple[float, float]:
-    """(RMS, final) xy error against the plan (m) with the command held over steps k0 .. k0+hold-1."""
-    plant = make_plant(cfg, plan, FlyOptions(seed=seed, ideal=ideal))
-    tracker = make_controller(controller, plan, cfg, cfg.controller.solver)
-    plant.reset(plan.x[0])
-    u = np.zeros(plan.model.m)
-    err = np.empty(plan.t.size)
-    for k in range(plan.t.size):
-        x = plant.measure()
-        if not k0 <= k < k0 + hold:
-            u = tracker.step(k, x).u0
-        plant.step(u, plan.Ts)
-        xt = plant.true_state
-        err[k] = np.hypot(xt[0] - plan.x[k, 0], xt[1] - plan.x[k, 1])
-    return float(np.sqrt(np.mean(err ** 2))), float(err[-1])
+def flight(plan, cfg, controller: str, seed: int, hold, pmpc_opts: dict, ideal: bool = False):
+    """One in-process flight (sim plant) with the fault ``hold`` = (T0, N) or None."""
+    ctrl = make_controller(controller, plan, cfg, **(pmpc_opts if controller == "pmpc" else {}))
+    opts = FlyOptions(controller=controller, seed=seed, ideal=ideal, hold=hold)
+    return fly(plan, "0" * 64, cfg, opts, controller=ctrl)
+
+
+def xy_error(fl, plan) -> np.ndarray:
+    """(K,) xy distance of the flown path from the plan, m."""
+    x = fl.x_flown
+    return np.hypot(x[:, 0] - plan.x[:x.shape[0], 0], x[:, 1] - plan.x[:x.shape[0], 1])
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("config", type=Path)
     ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--k0", type=int, nargs="+", default=[1, 3, 10, 100, 450])
-    ap.add_argument("--hold", type=int, nargs="+", default=[0, 8, 12, 15])
+    ap.add_argument("--t0", type=float, nargs="+", default=[0.01, 0.03, 0.1, 1.0, 4.5])
+    ap.add_argument("--hold", type=int, nargs="+", default=[8, 12, 15])
     ap.add_argument("--controller", nargs="+", default=["pmpc"],
                     help="pmpc and/or the baselines of lmpc fly --controller (dmpc-osqp, lqr)")
+    ap.add_argument("--s", type=int, default=None, help="pmpc's online basis size (default: the config's)")
+    ap.add_argument("--t-constraints", default=None, help="pmpc's online instants (default: the config's)")
     ap.add_argument("--ideal", action="store_true", help="the vehicle without disturbances and noise")
     args = ap.parse_args()
     cfg = load_config(args.config)
     plan = generate(cfg)
-    print("| controller | stall starts at step | held for (periods) | RMS xy vs plan (mm) | error at the end (mm) |")
-    print("|---|---|---|---|---|")
+    pmpc_opts = {k: v for k, v in (("s", args.s), ("t_constraints", args.t_constraints)) if v is not None}
+    K1 = int(round(1.0 / plan.Ts))
+    print(f"{args.config}, seed {args.seed}, pmpc options {pmpc_opts or 'from the config'}")
+    print("| controller | hold at T0 (s) | periods | RMS xy vs plan (mm) | excess over unheld (mm) "
+          "| last second: max distance from unheld (mm) | error at the end (mm) |")
+    print("|---|---|---|---|---|---|---|")
     for controller in args.controller:
-        for k0 in args.k0:
-            for hold in args.hold:
-                rms, end = flight_with_hold(plan, cfg, k0, hold, args.seed, controller, args.ideal)
-                print(f"| {controller} | {k0} | {hold} | {1e3 * rms:.2f} | {1e3 * end:.2f} |", flush=True)
+        ref = flight(plan, cfg, controller, args.seed, None, pmpc_opts, args.ideal)
+        e_ref = xy_error(ref, plan)
+        rms_ref = float(np.sqrt(np.mean(e_ref ** 2)))
+        print(f"| {controller} | - | 0 | {1e3 * rms_ref:.2f} | 0 | 0 | {1e3 * e_ref[-1]:.2f} |", flush=True)
+        for t0 in args.t0:
+            for n in args.hold:
+                fl = flight(plan, cfg, controller, args.seed, (t0, n), pmpc_opts, args.ideal)
+                e = xy_error(fl, plan)
+                rms = float(np.sqrt(np.mean(e ** 2)))
+                kk = min(e.size, e_ref.size)
+                last = np.max(np.linalg.norm(fl.x_flown[kk - K1:kk, :3] - ref.x_flown[kk - K1:kk, :3], axis=1))
+                status = "" if fl.status == "completed" else " (aborted)"
+                print(f"| {controller}{status} | {t0:g} | {n} | {1e3 * rms:.2f} | {1e3 * (rms - rms_ref):.2f} "
+                      f"| {1e3 * last:.2f} | {1e3 * e[-1]:.2f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -423,7 +423,9 @@ def make_controller(name: str, plan: Plan, cfg, **opts: Any):
     if name == "pmpc":
         from .track import Tracker
 
-        kw = {"solver": c.solver, "tol": c.tol, "max_iter": c.max_iter, **opts}
+        kw = {"solver": c.solver, "tol": c.tol, "max_iter": c.max_iter, "s": c.s,
+              "t_constraints": c.t_constraints, "offset_free": c.offset_free,
+              "estimate_gain": c.offset_free_gain, **opts}
         return Tracker(plan, c.Q, c.R, **kw)
     if name == "dmpc":
         return DMPC(plan, c.Q, c.R, backend="cvxpy", **opts)

@@ -31,7 +31,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from . import problem
-from .config import PAPER_Q, PAPER_R
+from .config import PAPER_Q, PAPER_R, online_s_default
 from .errors import ConfigError
 from .learn import discretize
 from .models import LinearModel
@@ -104,7 +104,8 @@ def _draw_states(rng: np.random.Generator, k: int, qp, feasible: Callable) -> li
     return out
 
 
-def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
+def run_bench(model: LinearModel | None = None, *, s: int | None = None, lam: float = 5.0,
+              t_constraints: Any = "gauss-radau",
               Q: np.ndarray | None = None, R: np.ndarray | None = None, n_closed: int = 100,
               duration: float = 2.0, n_cold: int = 1000,
               solvers: Sequence[str] = ("gfdg", "gfdg_plain", "cvxpy", "daqp"), seed: int = 0,
@@ -116,7 +117,9 @@ def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
     Parameters
     ----------
     model : linear model (default: the Flying Platform, ``vehicle.default_model()``)
-    s, lam : basis size and decay lambda (1/s)
+    s, lam : online basis size (default: the config default for the paper's plan,
+        :func:`lmpc_cli.config.online_s_default` of 5, i.e. 8) and decay lambda (1/s)
+    t_constraints : the online constraint instants (default Gauss-Radau, the config default)
     Q, R : weights of (28) (default: Section VI-C; R must match the model's m)
     n_closed : number of closed-loop runs, each ``duration`` s at 1/Ts Hz
     n_cold : number of cold solves
@@ -146,7 +149,8 @@ def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
     for nm in solvers:
         if nm not in SOLVERS + ("gfdg_plain",):
             raise ConfigError(f"bench: unknown solver {nm!r}; choose among {', '.join(SOLVERS)}")
-    b = problem.make_basis(s, lam)
+    s = online_s_default(5) if s is None else s
+    b = problem.make_basis(s, lam, t_constraints)
     qp = problem.build(model, b, Q, R)
     notes: list[str] = []
     sol: dict[str, Any] = {}
@@ -303,7 +307,8 @@ def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
         "accuracy": {"closed_loop_max_rel_cost_diff_vs_cvxpy": max(acc_cl) if acc_cl else None,
                      "cold_max_rel_cost_diff_vs_cvxpy": max(acc_co) if acc_co else None},
         "warm_modes": wm,
-        "setup": {"model": model.name, "n": qp.n, "m": qp.m, "s": s, "lambda": lam, "Ts": Ts,
+        "setup": {"model": model.name, "n": qp.n, "m": qp.m, "s": s, "t_constraints": b.rule, "lambda": lam,
+                  "Ts": Ts,
                   "rate_hz": 1.0 / Ts, "n_closed": n_closed, "duration_s": duration,
                   "closed_loop_steps": n_steps, "n_cold": n_cold, "tol": tol, "seed": seed,
                   "cvxpy_every": cvxpy_every, "cvxpy_cold": min(cvxpy_cold, n_cold),
@@ -320,7 +325,8 @@ def run_bench(model: LinearModel | None = None, *, s: int = 5, lam: float = 5.0,
 def format_bench(result: dict[str, Any]) -> str:
     """A human-readable table of :func:`run_bench`'s result (times in microseconds)."""
     su = result["setup"]
-    lines = [f"lmpc bench: {su['model']} (n={su['n']}, m={su['m']}), s={su['s']}, "
+    lines = [f"lmpc bench: {su['model']} (n={su['n']}, m={su['m']}), s={su['s']} "
+             f"({su.get('t_constraints', 'gauss-laguerre')} instants), "
              f"lambda={su['lambda']:g} 1/s, tol={su['tol']:g}, seed={su['seed']}"]
     mc = result.get("machine", {})
     lines.append(f"machine: {mc.get('cpu', '?')} x{mc.get('cores', '?')}, python {mc.get('python')}, "

@@ -140,6 +140,9 @@ def fly(
                                                                              "udp:// loop, if permitted.")] = None,
     handshake_timeout: Annotated[float, typer.Option(min=0.1, help="Seconds to wait for the vehicle's "
                                                                     "first state (udp://).")] = 3.0,
+    hold: Annotated[Optional[str], typer.Option(
+        help="Fault injection T0:N: the controller stalls at T0 (s) for N periods and the command in "
+             "force stays applied; recorded in the log.")] = None,
     quiet: Quiet = False,
 ) -> None:
     """Track a plan in closed loop with the parametrized MPC (Section IV, eqs. 25-28, 41)."""
@@ -148,7 +151,7 @@ def fly(
     bar = _Bar("fly", quiet)
     fl = _run(lambda: run_fly(plan, out, plant=plant, controller=controller, solver=solver, seed=seed,
                               trial=trial, config=config, ideal=ideal, progress=bar,
-                              rt_priority=rt_priority, handshake_timeout_s=handshake_timeout))
+                              rt_priority=rt_priority, handshake_timeout_s=handshake_timeout, hold=hold))
     bar.close()
     import numpy as np
 
@@ -243,6 +246,10 @@ def bench(
     scaling: Annotated[bool, typer.Option(help="GFDG time as s grows (3-10) and dmpc time as its horizon "
                                                 "grows, with the fitted growth rates.")] = False,
     seed: Annotated[int, typer.Option(min=0)] = 0,
+    s: Annotated[Optional[int], typer.Option("--s", min=1, max=30, help="Online basis size (default 8, the "
+                                                                      "config default for the paper's s = 5).")] = None,
+    t_constraints: Annotated[str, typer.Option(help="Online constraint instants: gauss-radau or "
+                                                    "gauss-laguerre (the paper's).")] = "gauss-radau",
     quiet: Quiet = False,
 ) -> None:
     """Time GFDG against the reference solvers (closed-loop regulation and cold solves)."""
@@ -257,7 +264,7 @@ def bench(
     from .bench import format_bench, run_bench
 
     kw = dict(n_closed=10, duration=1.0, n_cold=100) if quick else {}
-    res = _run(lambda: run_bench(seed=seed, progress=bar, **kw))
+    res = _run(lambda: run_bench(seed=seed, progress=bar, s=s, t_constraints=t_constraints, **kw))
     bar.close()
     typer.echo(json.dumps(res, indent=2, default=float) if json_out else format_bench(res))
 

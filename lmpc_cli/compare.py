@@ -40,6 +40,7 @@ import numpy as np
 from . import artifacts as art
 from . import basis
 from .baselines import CONTROLLERS, decision_variables, make_controller
+from .metrics import box_violation
 from .config import ExperimentConfig, load_config
 from .errors import ConfigError
 
@@ -55,10 +56,10 @@ T_CHECK = np.linspace(0.0, 2.5, 1001)
 class Recorded:
     """A controller with the Tracker interface that records what fly.py does not log.
 
-    Per step: the first input before clipping (``u0_raw``), the solver's own
-    time (``solver_time``, NaN if none), the status, and for pmpc the input
-    coefficients ``eta_u`` (to check the box between the instants afterwards,
-    outside the timed step). ``inner`` is the wrapped controller.
+    Per step: the solver's own time (``solver_time``, NaN if none), the
+    status, and for pmpc the input coefficients ``eta_u`` (to check the box
+    between the instants afterwards, outside the timed step). ``inner`` is the
+    wrapped controller; other attributes are the inner controller's.
     """
 
     def __init__(self, inner: Any, name: str):
@@ -67,26 +68,25 @@ class Recorded:
         self.solver_name = getattr(inner, "solver_name", None) or name
         self.x_ref = inner.x_ref
         self.u_ref = inner.u_ref
-        self.u0_raw: list[np.ndarray] = []
         self.solver_time: list[float] = []
         self.status: list[str] = []
         self.eta_u: list[np.ndarray] = []
 
+    def __getattr__(self, name: str) -> Any:  # qp, commanded, offset_free, ... of the inner controller
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
     def step(self, k: int, x0: np.ndarray):
         res = self.inner.step(k, x0)
-        raw = getattr(res, "u0_raw", None)
-        if raw is None:  # the pmpc SolveResult: u(0) from the coefficients, unclipped
-            eta_u = res.eta_u
-            self.eta_u.append(eta_u)
-            raw = self.inner.qp.U0 @ eta_u
-        self.u0_raw.append(raw)
+        if hasattr(self.inner, "commanded"):  # pmpc: its input coefficients
+            self.eta_u.append(res.eta_u)
         self.solver_time.append(getattr(res, "solver_time", float("nan")))
         self.status.append(res.status)
         return res
 
     def reset(self) -> None:
         self.inner.reset()
-        self.u0_raw.clear()
         self.solver_time.clear()
         self.status.clear()
         self.eta_u.clear()
@@ -105,22 +105,6 @@ def fly_controller(plan: art.Plan, plan_sha256: str, cfg: ExperimentConfig, opts
 
 
 # ----------------------------------------------------------------------------- box checks
-
-
-def box_violation(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-    r"""Largest violation of the box per row: ``max_j max(u_min,j - u_j, u_j - u_max,j, 0)``.
-
-    Parameters
-    ----------
-    u : (..., m) inputs, deviation from hover, input units
-    u_min, u_max : (m,) the box
-
-    Returns
-    -------
-    (...) array, input units, >= 0.
-    """
-    u = np.asarray(u, dtype=float)
-    return np.max(np.maximum(np.maximum(u_min - u, u - u_max), 0.0), axis=-1)
 
 
 def between_instants_violation(eta_u: np.ndarray, s: int, lam: float, u_min: np.ndarray,
@@ -168,20 +152,18 @@ def flight_stats(fl: art.Flight, plan: art.Plan, rec: Recorded | None = None) ->
     out["iterations_median"] = float(np.median(fl.iterations))
     out["iterations_max"] = int(np.max(fl.iterations))
     rng = m.u_max - m.u_min
-    out["applied_violation"] = float(np.max(box_violation(fl.u, m.u_min, m.u_max)))
-    at_box = np.any((fl.u <= m.u_min + 1e-6 * rng) | (fl.u >= m.u_max - 1e-6 * rng), axis=1)
-    out["steps_at_box_pct"] = 100.0 * float(np.mean(at_box))
-    if rec is not None and rec.u0_raw:
-        raw = np.asarray(rec.u0_raw)[:fl.t.size]
-        v = box_violation(raw, m.u_min, m.u_max)
-        out["commanded_violation"] = float(np.max(v))
-        out["steps_clipped_pct"] = 100.0 * float(np.mean(v > 1e-9 * np.max(rng)))
+    for key in ("online_s", "online_t_constraints", "offset_free", "applied_violation", "commanded_violation",
+                "steps_at_box_pct", "steps_clipped_pct"):
+        if key in fl.extra:  # the flight log's own figures (lmpc_cli.metrics.box_figures)
+            out[key] = fl.extra[key]
+    if rec is not None:
         st = np.asarray(rec.solver_time, dtype=float)[:fl.t.size]
         if np.any(np.isfinite(st)):
             out["solver_internal_median_us"] = 1e6 * float(np.nanmedian(st))
             out["solver_internal_p99_us"] = 1e6 * float(np.nanpercentile(st, 99))
         if rec.eta_u:
-            b = between_instants_violation(np.asarray(rec.eta_u)[:fl.t.size], plan.s, plan.lam,
+            qp = rec.inner.qp  # the online basis, which may be larger than the plan's
+            b = between_instants_violation(np.asarray(rec.eta_u)[:fl.t.size], qp.s, qp.basis.lam,
                                            m.u_min, m.u_max)
             out["between_instants_violation"] = float(np.max(b))
             out["steps_violating_between_pct"] = 100.0 * float(np.mean(b > 1e-6 * np.max(rng)))
@@ -239,6 +221,9 @@ def _trial_loop(name: str, config_path: Path, cfg: ExperimentConfig, out: Path, 
     internal = np.concatenate(internal_all) if internal_all else np.zeros(0)
     summary: dict[str, Any] = {"controller": name, "sizes": sizes, "trials": rows,
                                "solver": getattr(ctrl, "solver_name", name)}
+    for key in ("online_s", "online_t_constraints", "offset_free"):
+        if rows and key in rows[0]:
+            summary[key] = rows[0][key]
     if solve.size:
         summary["solve_median_us"] = 1e6 * float(np.median(solve))
         summary["solve_p99_us"] = 1e6 * float(np.percentile(solve, 99))
@@ -406,8 +391,12 @@ def compare_markdown(summary: dict) -> str:
         nc = sum(row.get("nonconverged", 0) for row in r["trials"])
         status = "" if all(row["status"] == "completed" for row in r["trials"]) and len(r["trials"]) == K \
             else " (aborted)"
+        solver = r.get("solver", "")
+        if "online_s" in r:  # pmpc: its online basis, instants and in-flight estimate
+            solver += (f" (s = {r['online_s']}, {r['online_t_constraints']}"
+                       + (", offset-free" if r.get("offset_free") else "") + ")")
         lines.append(
-            f"| {name}{status} | {r.get('solver', '')} | {sz.get('variables', '-')} | {sz.get('equalities', '-')} "
+            f"| {name}{status} | {solver} | {sz.get('variables', '-')} | {sz.get('equalities', '-')} "
             f"| {sz.get('inequalities', '-')} | {_fmt(r.get('solve_median_us'), '.1f')} "
             f"| {_fmt(r.get('solve_p99_us'), '.1f')} | {_fmt(a.get('rms_des_mm'))} | {_fmt(a.get('max_des_mm'))} "
             + (f"| {_fmt(b.get('rms_des_mm'))} | {_fmt(b.get('max_des_mm'))} " if K > 1 else "")

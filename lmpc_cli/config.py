@@ -23,6 +23,12 @@ from .models import LinearModel, model_from_mapping
 from .problem import Basis, make_basis
 from .validate import nonnegative, positive, weight_matrix
 
+def online_s_default(plan_s: int) -> int:
+    """The online basis by default: the plan's s plus 3 (8 for the paper's s = 5; README,
+    "Design choices", for the measurements behind it)."""
+    return int(plan_s) + 3
+
+
 #: Section VI-C of the paper
 PAPER_Q = [200, 200, 30, 10, 10, 10, 40, 40, 10, 10, 10, 5]
 PAPER_R = [1e-3 * v for v in (1.7, 0.85, 15, 1.7, 0.85, 15, 1.7, 0.85, 15)]
@@ -37,6 +43,14 @@ class ControllerConfig:
     solver : ``gfdg`` (default), ``cvxpy`` or ``daqp``
     tol : solver tolerance (see lmpc_cli.solvers.gfdg)
     max_iter : iteration cap per solve
+    s : size of the online basis, at least ``basis.s`` (the plan's s, zero-padded
+        exactly: lmpc_cli.track.pad_coefficients); default :func:`online_s_default`
+    t_constraints : the online problem's constraint instants, as ``basis.t_constraints``
+        (default ``gauss-radau``: the applied input u(0) is itself constrained)
+    offset_free : estimate a constant disturbance in flight and cancel it (default off:
+        the paper's controller; lmpc_cli.estimate.OffsetFree)
+    offset_free_gain : gain of that estimate's filter, in (0, 1]: a time constant of
+        ~1/gain periods
     """
 
     Ts: float
@@ -45,6 +59,10 @@ class ControllerConfig:
     solver: str
     tol: float
     max_iter: int
+    s: int = 5
+    t_constraints: Any = "gauss-radau"
+    offset_free: bool = False
+    offset_free_gain: float = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,7 +215,8 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     bsec = _section(raw, "basis", {"s", "lambda", "t_constraints"})
     b = make_basis(bsec.get("s", 5), bsec.get("lambda", 5.0), bsec.get("t_constraints", "gauss-laguerre"))
 
-    csec = _section(raw, "controller", {"Ts", "Q", "R", "solver", "tol", "max_iter"})
+    csec = _section(raw, "controller", {"Ts", "Q", "R", "solver", "tol", "max_iter", "s", "t_constraints",
+                                        "offset_free", "offset_free_gain"})
     is_fp = model.name == "flying_platform"
     if not is_fp and ("Q" not in csec or "R" not in csec):
         raise ConfigError("controller: Q and R are required for a user model")
@@ -209,7 +228,18 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
         raise ConfigError(f"controller.solver: expected 'gfdg', 'cvxpy' or 'daqp', got {solver!r}")
     tol = positive(csec.get("tol", 1e-6), "controller.tol")
     max_iter = positive(csec.get("max_iter", 2000), "controller.max_iter", integer=True)
-    controller = ControllerConfig(Ts, Q, R, solver, tol, max_iter)
+    s_on = csec.get("s", online_s_default(b.s))
+    online = make_basis(s_on, b.lam, csec.get("t_constraints", "gauss-radau"), where="controller")
+    if online.s < b.s:
+        raise ConfigError(f"controller.s: the online basis must be at least basis.s = {b.s}, got {online.s}")
+    offset_free = csec.get("offset_free", False)
+    if not isinstance(offset_free, bool):
+        raise ConfigError(f"controller.offset_free: expected true or false, got {offset_free!r}")
+    of_gain = positive(csec.get("offset_free_gain", 0.05), "controller.offset_free_gain")
+    if of_gain > 1:
+        raise ConfigError(f"controller.offset_free_gain: must be in (0, 1], got {of_gain:g}")
+    t_c_online = online.rule if online.rule != "explicit" else online.t_c.tolist()
+    controller = ControllerConfig(Ts, Q, R, solver, tol, max_iter, online.s, t_c_online, offset_free, of_gain)
 
     gsec = _section(raw, "generation", {"T", "N_pred", "Q_bar", "R_bar", "beta"})
     T = positive(gsec.get("T", 0.05), "generation.T")
@@ -273,7 +303,8 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
         "basis": {"s": b.s, "lambda": b.lam,
                   "t_constraints": b.rule if b.rule != "explicit" else b.t_c.tolist()},
         "controller": {"Ts": Ts, "Q": Q.tolist(), "R": R.tolist(), "solver": solver, "tol": tol,
-                       "max_iter": max_iter},
+                       "max_iter": max_iter, "s": online.s, "t_constraints": t_c_online,
+                       "offset_free": offset_free, "offset_free_gain": of_gain},
         "generation": {"T": T, "N_pred": N_pred, "Q_bar": Q_bar.tolist(), "R_bar": R_bar.tolist(),
                        "beta": beta},
         "trajectory": traj,

@@ -23,6 +23,7 @@ from . import baselines
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .errors import ConfigError, RunTimeFailure
+from .metrics import box_figures
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,6 +36,9 @@ class FlyOptions:
     solver : overrides the config's solver when not None
     seed, trial : recorded in the log; the seed drives the plant's noise
     ideal : fly without repeatable disturbances and noise (simulated plants)
+    hold : fault injection ``(T0, N)``: the controller stalls at time T0 (s) for N
+        periods, computing nothing; the command in force at T0 (the last one sent
+        before it, the hover trim at T0 = 0) stays applied. None for no fault
     """
 
     plant: str = "sim"
@@ -43,6 +47,36 @@ class FlyOptions:
     seed: int = 0
     trial: int = 1
     ideal: bool = False
+    hold: tuple[float, int] | None = None
+
+
+def parse_hold(text: str) -> tuple[float, int]:
+    """``T0:N`` (``lmpc fly --hold``) as (T0 in s, N periods); ConfigError naming --hold."""
+    try:
+        t0_s, n_s = str(text).split(":")
+        t0, n = float(t0_s), int(n_s)
+    except ValueError:
+        raise ConfigError(f"--hold: expected T0:N (a time in s and a number of periods), got {text!r}") from None
+    if not np.isfinite(t0) or t0 < 0 or n < 1:
+        raise ConfigError(f"--hold: T0 must be >= 0 and N >= 1, got {text!r}")
+    return t0, n
+
+
+def held_steps(hold: tuple[float, int] | None, Ts: float, K: int) -> np.ndarray:
+    """(K,) bool: the steps at which the controller is silent under ``hold`` (see FlyOptions)."""
+    out = np.zeros(K, dtype=bool)
+    if hold is not None:
+        k0 = int(round(hold[0] / Ts))
+        out[k0:k0 + int(hold[1])] = True
+    return out
+
+
+def commanded_input(controller, res) -> np.ndarray:
+    """(m,) a controller's first input before clipping (pmpc: from its coefficients)."""
+    if hasattr(controller, "commanded"):
+        return controller.commanded(res)
+    raw = getattr(res, "u0_raw", None)
+    return res.u0 if raw is None else raw
 
 
 def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
@@ -141,6 +175,8 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
     step_s = np.zeros(K)
     iters = np.zeros(K, dtype=np.int64)
     conv = np.zeros(K, dtype=bool)
+    U_cmd = np.full((K, m), np.nan)
+    held = held_steps(opts.hold, Ts, K)
     status, reason = "completed", ""
     safety = cfg.safety
     names = plan.model.state_names
@@ -163,15 +199,20 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
             if not np.all(np.isfinite(x0)):
                 status, reason = "aborted", f"non-finite state estimate at t = {k * Ts:.2f} s"
                 break
-            ts = perf()
-            res = tracker.step(k, x0)
-            solve_s[k] = perf() - ts
-            u = res.u0
-            step_s[k] = perf() - t0
-            X[k], U[k], iters[k], conv[k] = x0, u, res.iterations, res.converged
+            if held[k]:  # a stalled controller: the last command (or the trim) stays applied
+                u = U[k - 1] if k > 0 else np.zeros(m)
+                X[k], U[k], U_cmd[k], conv[k] = x0, u, u, True
+            else:
+                ts = perf()
+                res = tracker.step(k, x0)
+                solve_s[k] = perf() - ts
+                u = res.u0
+                step_s[k] = perf() - t0
+                X[k], U[k], iters[k], conv[k] = x0, u, res.iterations, res.converged
+                U_cmd[k] = commanded_input(tracker, res)
             Xt[k] = plant.true_state
             k_done = k + 1
-            consecutive = 0 if res.converged else consecutive + 1
+            consecutive = 0 if conv[k] else consecutive + 1
             if consecutive >= safety.max_nonconverged:
                 status, reason = "aborted", (f"solver did not converge for {consecutive} consecutive steps "
                                              f"(t = {k * Ts:.2f} s)")
@@ -195,14 +236,30 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
         stop.close()
     wall = time.perf_counter() - wall0
     sl = slice(0, k_done)
+    extra = {"ideal": bool(opts.ideal), "wall_time_s": wall,
+             "realtime_factor": (k_done * Ts) / wall if wall > 0 else float("inf"),
+             **controller_facts(tracker),
+             **box_figures(U[sl], U_cmd[sl], plan.model.u_min, plan.model.u_max)}
+    if opts.hold is not None:
+        extra.update(hold_t0_s=float(opts.hold[0]), hold_periods=int(opts.hold[1]))
     return Flight(
         plan_sha256=plan_sha256, plant=getattr(plant, "name", opts.plant), controller=opts.controller,
         solver=solver, seed=opts.seed, trial=opts.trial, status=status, status_reason=reason,
         t=plan.t[sl].copy(), x=X[sl], u=U[sl], x_ref=tracker.x_ref[sl].copy(), u_ref=tracker.u_ref[sl].copy(),
         x_true=Xt[sl], solve_s=solve_s[sl], iterations=iters[sl], step_s=step_s[sl],
         deadline_miss=np.zeros(k_done, dtype=bool), converged=conv[sl], config_yaml=cfg.to_yaml(),
-        model=plan.model, extra={"ideal": bool(opts.ideal), "wall_time_s": wall,
-                                 "realtime_factor": (k_done * Ts) / wall if wall > 0 else float("inf")})
+        model=plan.model, extra=extra)
+
+
+def controller_facts(controller) -> dict:
+    """What the flight log records of the online problem: basis size, instant rule, estimate."""
+    while hasattr(controller, "inner"):  # a recording wrapper (lmpc_cli.compare.Recorded)
+        controller = controller.inner
+    qp = getattr(controller, "qp", None)
+    if qp is None or not hasattr(qp, "basis"):
+        return {}
+    return {"online_s": int(qp.s), "online_t_constraints": str(qp.basis.rule),
+            "offset_free": bool(getattr(controller, "offset_free", False))}
 
 
 def tracking_errors(fl: Flight, plan: Plan | None = None) -> dict:

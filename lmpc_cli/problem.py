@@ -290,6 +290,8 @@ class SolveResult:
     iterations : int
     residual : float, ||A_eq z - b||_inf of the returned point
     dual : array or None, the dual variables, for warm starts
+    u0_raw : (m,) or None, the first input before clipping when it is not
+        ``(I_m kron tau(0))^T eta_u`` alone (the offset-free target added)
     """
 
     status: str
@@ -299,6 +301,7 @@ class SolveResult:
     iterations: int
     residual: float
     dual: np.ndarray | None = None
+    u0_raw: np.ndarray | None = None
 
     @property
     def converged(self) -> bool:

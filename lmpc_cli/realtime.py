@@ -58,6 +58,7 @@ import numpy as np
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .fly import FlyOptions, make_controller, signal_reason, signals_as_flag
+from .estimate import predict_state, update_model_error
 from .learn import discretize
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
 
@@ -100,36 +101,6 @@ def canary(duration: float, Ts: float = 0.01):
             p.kill()
             p.communicate()
             out["late"] = 1.0
-
-
-#: gain of the model-error filter (:func:`update_model_error`): a time constant of ~10 periods
-MODEL_ERROR_GAIN = 0.1
-
-
-def predict_state(Ad: np.ndarray, Bd: np.ndarray, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
-    r"""The estimate one period ahead when no state arrived: :math:`A_d \hat x + B_d u + \hat w`.
-
-    Ad (n, n), Bd (n, m): the model (29) discretized with zero-order hold at Ts;
-    x (n,) the estimate, u (m,) the input held over the period, w (n,) the
-    model's one-step error (:func:`update_model_error`). Without ``w`` the
-    prediction leaves out the disturbance v of (29), which on the circle tilts
-    the vehicle 0.15 rad: ten blind periods then put the estimate so far off
-    that the commands flown on it upset the vehicle for good.
-    """
-    return Ad @ x + Bd @ u + w
-
-
-def update_model_error(w: np.ndarray, z: np.ndarray, x_prev: np.ndarray, u_prev: np.ndarray,
-                       Ad: np.ndarray, Bd: np.ndarray, gain: float = MODEL_ERROR_GAIN) -> np.ndarray:
-    r"""Low-pass filter of the model's one-step error :math:`z_k - (A_d z_{k-1} + B_d u_{k-1})`.
-
-    w (n,) the filter state; z (n,) a state received one period after the
-    received state x_prev (n,), with u_prev (m,) applied in between. Returns
-    :math:`\hat w + g (r - \hat w)`: for a constant disturbance, :math:`\hat w \to
-    G_d v` (the ZOH image of v over a period) with time constant ~1/g periods;
-    measurement noise of std sigma leaves about sigma sqrt(2 g / (2 - g)) in it.
-    """
-    return w + gain * (z - Ad @ x_prev - Bd @ u_prev - w)
 
 
 def tick_phase(arrivals: np.ndarray, Ts: float) -> float:

@@ -72,10 +72,14 @@ def _plan_length(cfg: ExperimentConfig) -> int:
 def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controller: str = "pmpc",
             solver: str | None = None, seed: int | None = None, trial: int = 1,
             config: str | Path | None = None, ideal: bool = False, progress: Progress = None,
-            rt_priority: int | None = None, handshake_timeout_s: float = 3.0) -> art.Flight:
+            rt_priority: int | None = None, handshake_timeout_s: float = 3.0,
+            hold: str | None = None) -> art.Flight:
     """``lmpc fly``: Section IV in closed loop; writes the flight log even when aborted."""
-    from .fly import FlyOptions, fly
+    from .fly import FlyOptions, fly, parse_hold
 
+    hold_opt = parse_hold(hold) if hold is not None else None
+    if hold_opt is not None and plant.startswith("udp://"):
+        raise ConfigError("--hold: fault injection is for the in-process plants (sim, linear), not udp://")
     plan = art.read_plan(plan_path)
     if config is not None:
         cfg = load_config(config)
@@ -90,7 +94,8 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
         raise ArtifactError(f"{plan_path}: plan made for Ts={plan.Ts:g}, the configuration has "
                             f"Ts={cfg.controller.Ts:g}")
     seed = cfg.seed * 1000 + trial if seed is None else seed
-    opts = FlyOptions(plant=plant, controller=controller, solver=solver, seed=seed, trial=trial, ideal=ideal)
+    opts = FlyOptions(plant=plant, controller=controller, solver=solver, seed=seed, trial=trial, ideal=ideal,
+                      hold=hold_opt)
     sha = art.sha256(plan_path)
     if plant.startswith("udp://"):
         from .realtime import fly_udp

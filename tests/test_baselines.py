@@ -175,12 +175,14 @@ def test_a_given_controller_flies_like_fly(short):
     _, cfg, plan = short
     c = cfg.controller
     a = fly(plan, "0" * 64, cfg, FlyOptions(seed=4))
-    tr = Recorded(Tracker(plan, c.Q, c.R, solver=c.solver, tol=c.tol, max_iter=c.max_iter), "pmpc")
+    tr = Recorded(Tracker(plan, c.Q, c.R, solver=c.solver, tol=c.tol, max_iter=c.max_iter, s=c.s,
+                          t_constraints=c.t_constraints), "pmpc")
     b = fly_controller(plan, "0" * 64, cfg, FlyOptions(seed=4), tr)
     assert b.status == a.status == "completed"
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.u, b.u)
-    assert len(tr.u0_raw) == plan.t.size and len(tr.eta_u) == plan.t.size
+    assert len(tr.status) == plan.t.size and len(tr.eta_u) == plan.t.size
+    assert a.extra["commanded_violation"] == b.extra["commanded_violation"]
     assert b.controller == "pmpc" and b.solver == c.solver
 
 
@@ -227,9 +229,10 @@ def test_tiny_compare_writes_the_table(short, tmp_path):
         assert all(row["status"] == "completed" for row in r["trials"])
         assert r["applied_violation"] <= 1e-12
         assert (out / name / "trial_2" / "flight.h5").is_file() and (out / name / "trial_1" / "learned.h5").is_file()
-    assert back["controllers"]["pmpc"]["sizes"]["variables"] == 105
+    assert back["controllers"]["pmpc"]["sizes"]["variables"] == (12 + 9) * 8  # (n + m) s, online s = 8
     assert back["controllers"]["dmpc"]["sizes"]["variables"] == 11 * 12 + 10 * 9
     assert "between_instants_violation" in back["controllers"]["pmpc"]
     assert "dmpc_over_pmpc_solve_median" in s["ratios"]
     md = (out / "compare.md").read_text()
-    assert "| pmpc | gfdg | 105 | 72 | 45 |" in md and "| dmpc | cvxpy-osqp | 222 |" in md
+    # (n + m) s variables, n s + n equalities, m s bounds at the online s = 8 with Gauss-Radau instants
+    assert "| pmpc | gfdg (s = 8, gauss-radau) | 168 | 108 | 72 |" in md and "| dmpc | cvxpy-osqp | 222 |" in md

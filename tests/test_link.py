@@ -592,13 +592,18 @@ def _rms_true(vehicle: _PlantVehicle, plan) -> float:
     return float(np.sqrt(np.mean(np.sum((xt[:, :2] - plan.x[k, :2]) ** 2, axis=1))))
 
 
-@pytest.mark.parametrize("corrected", [True, False])
-def test_ten_blind_periods_are_flown_on_the_corrected_prediction(short, corrected, monkeypatch):
+@pytest.mark.parametrize("law, corrected", [("default", True), ("paper", True), ("paper", False)])
+def test_ten_blind_periods_are_flown_on_the_corrected_prediction(short, law, corrected, monkeypatch):
     """Ten periods with no state (tolerated by a 20-period timeout): the loop predicts the
     estimate with the model and its filtered one-step error, and tracks within 1.5x of the
     flight that saw every state. With the plain model prediction (the disturbance left out) the
-    commands flown blind upset the vehicle: the test shows that case fails the bound."""
+    commands flown blind upset the vehicle under the paper's online law (s = 5, Gauss-Laguerre
+    instants, which has a second equilibrium far off the path): the test shows that case fails
+    the bound. (The default online law recovers even from the plain prediction.)"""
     _, cfg, plan = short
+    if law == "paper":
+        cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, s=5,
+                                                                      t_constraints="gauss-laguerre"))
     if not corrected:
         monkeypatch.setattr(realtime, "update_model_error", lambda w, *a, **k: w)
     cfg20 = _with_timeout(cfg, 20)

@@ -23,7 +23,7 @@ Dynamics (true centre of mass :math:`p_c = p + R c`, offset c in body axes)
 ---------------------------------------------------------------------------
 
 .. math::
-    m \\ddot p_c = R\\,F + m g (0, 0, -1)^T + F_{gust}, \\qquad
+    m \\ddot p_c = R\\,F + m g (0, 0, -1)^T + F_{gust} + F_{jet}(p_c) - c_d \\dot p_c, \\qquad
     J \\dot\\omega = M - \\omega\\times J\\omega, \\qquad
     \\dot{(\\phi,\\theta,\\psi)} = E(\\phi,\\theta)\\,\\omega,
 
@@ -35,6 +35,14 @@ command :math:`u = u_{hover} + u_{dev}`:
 :math:`T^*_i = \\mathrm{sat}(T_{z,i})`,
 :math:`\\delta^*_{x,i} = \\mathrm{sat}(\\arctan(T_{x,i}/T^*_i) + b_{x,i})`, with
 the saturations at the *physical* thrust range and flap limit.
+
+Repeatable disturbances that are not constant (the kind the paper's learning is
+for: they depend on where the vehicle is and how fast it flies, so an
+in-flight estimate of a constant lags them, and a trial repeats them):
+linear aerodynamic drag :math:`-c_d \\dot p_c` and a fixed wind jet, a
+Gaussian region of world-frame force
+:math:`F_{jet}(p) = F_j \\exp(-|p - p_j|^2 / (2 r_j^2))` that the path
+crosses. Both are evaluated at the start of each period and held over it.
 
 Integration: inputs are held over each controller period Ts; the linear lags
 are solved exactly, the rigid body by fixed-step RK4 with step
@@ -109,6 +117,17 @@ class SimConfig:
         indoor flight); first-order Gauss-Markov noise held over each Ts.
     gust_tau : float
         Correlation time of the gust force, s.
+    drag : float
+        Linear drag coefficient c_d of the world-frame velocity of the centre
+        of mass, N s/m (default 0). 0.5 N s/m costs 0.15 N at 0.3 m/s, a few
+        per cent of the horizontal force authority.
+    jet_force : (3,) array
+        Peak world-frame force F_j of the wind jet, N (default 0: no jet).
+    jet_center : (3,) array
+        Centre p_j of the jet, world frame, m.
+    jet_radius : float
+        Radius r_j (standard deviation) of the jet's Gaussian region, m.
+    drag and jet_force scale with disturbance_scale like the others.
     """
 
     dt: float = 1e-3
@@ -122,6 +141,10 @@ class SimConfig:
     noise_rate: float = 5e-3
     gust_force: float = 0.0
     gust_tau: float = 0.5
+    drag: float = 0.0
+    jet_force: np.ndarray = dataclasses.field(default_factory=lambda: _ro((0.0, 0.0, 0.0)))
+    jet_center: np.ndarray = dataclasses.field(default_factory=lambda: _ro((0.0, 0.0, 0.0)))
+    jet_radius: float = 0.05
 
     def __post_init__(self) -> None:
         for name, shape in _SIM_ARRAYS.items():
@@ -132,7 +155,8 @@ class SimConfig:
         """No repeatable disturbance, no noise, no gusts."""
         return cls(com_offset=np.zeros(3), thrust_gain_error=np.zeros(3),
                    flap_bias=np.zeros((3, 2)), noise_position=0.0, noise_velocity=0.0,
-                   noise_attitude=0.0, noise_rate=0.0, gust_force=0.0)
+                   noise_attitude=0.0, noise_rate=0.0, gust_force=0.0, drag=0.0,
+                   jet_force=np.zeros(3))
 
     def replace(self, **changes: Any) -> "SimConfig":
         return dataclasses.replace(self, **changes)
@@ -159,7 +183,8 @@ class SimConfig:
     __hash__ = None  # type: ignore[assignment]
 
 
-_SIM_ARRAYS = {"com_offset": (3,), "thrust_gain_error": (3,), "flap_bias": (3, 2)}
+_SIM_ARRAYS = {"com_offset": (3,), "thrust_gain_error": (3,), "flap_bias": (3, 2), "jet_force": (3,),
+               "jet_center": (3,)}
 _SIM_FIELDS = tuple(f.name for f in dataclasses.fields(SimConfig))
 
 
@@ -196,7 +221,7 @@ def sim_config_from_mapping(cfg: Mapping[str, Any] | None,
                 raise ConfigError(f"{fw}: expected a numeric array of shape {_SIM_ARRAYS[name]}, "
                                   f"got {type(v).__name__}")
             kw[name] = as_array(v, fw, _SIM_ARRAYS[name])
-        elif name in ("dt", "gust_tau"):
+        elif name in ("dt", "gust_tau", "jet_radius"):
             kw[name] = positive(v, fw)
         else:
             kw[name] = nonnegative(v, fw)
@@ -394,6 +419,9 @@ class Simulator:
         self._k = np.array(cfg.k, dtype=float)
         self._b = np.array(cfg.b, dtype=float)
         self._has_c = bool(np.any(self._c != 0))
+        self._drag = cfg.disturbance_scale * float(cfg.drag)
+        self._jet = cfg.disturbance_scale * np.asarray(cfg.jet_force, dtype=float)
+        self._has_field = self._drag > 0 or bool(np.any(self._jet != 0))
         self._W = wrench_matrix(params, self._c)
         self._rhs = _make_rhs(params)
         self._noise_std = np.repeat([cfg.noise_position, cfg.noise_velocity, cfg.noise_attitude,
@@ -448,6 +476,16 @@ class Simulator:
             x = x + self._noise_std * self._rng_noise.standard_normal(12)
         return x
 
+    def field_force(self) -> np.ndarray:
+        """(3,) world-frame drag and jet force on the centre of mass now, N (scaled)."""
+        p = np.array(self._s[0:3])
+        v = np.array(self._s[3:6])
+        f = -self._drag * v
+        if np.any(self._jet != 0):
+            d2 = float(np.sum((p - self.cfg.jet_center) ** 2))
+            f = f + self._jet * math.exp(-0.5 * d2 / self.cfg.jet_radius ** 2)
+        return f
+
     # -- integration ---------------------------------------------------------
     def _tables(self, Ts: float) -> tuple:
         hit = self._cache.get(Ts)
@@ -489,7 +527,7 @@ class Simulator:
             a = math.exp(-Ts / self.cfg.gust_tau)
             self._gust = a * self._gust + self.cfg.gust_force * math.sqrt(1 - a * a) * \
                 self._rng_gust.standard_normal(3)
-        G = self._gust.tolist()
+        G = self._gust.tolist() if not self._has_field else (self._gust + self.field_force()).tolist()
         rhs = self._rhs
         s = self._s
         h2, h6 = 0.5 * h, h / 6.0
