@@ -548,6 +548,38 @@ def _check_count(path: Path, where: str, value: int, low: int, high: int | None 
         raise ArtifactError(f"{path}: {where} is {value}, expected {rng}")
 
 
+# ----------------------------------------------------------------------------- reading: other HDF5 files
+
+
+@contextlib.contextmanager
+def open_hdf5(path: str | Path) -> Iterator[h5py.File]:
+    """Any HDF5 file from elsewhere (a trajectory file, ...), open for :func:`read_dataset`.
+
+    The file must be a regular file and readable HDF5; h5py failures inside become a
+    one-line :class:`ArtifactError` naming the file.
+    """
+    with _open(Path(path)) as f:
+        yield f
+
+
+def read_dataset(g: h5py.Group, name: str, path: str | Path, shape: tuple | None = None, kind: str = "float",
+                 required: bool = True) -> np.ndarray | None:
+    """Dataset ``name`` of group ``g`` of a file opened by :func:`open_hdf5`, with the
+    artifact readers' refusals (links, external storage, virtual datasets, types, shape,
+    declared size; see :func:`_dataset`), then read as float (``kind``: ``int``, ``bool``).
+    None if absent and not ``required``."""
+    d = _dataset(g, name, Path(path), shape, kind, required)
+    return None if d is None else _load(d, Path(path), kind)
+
+
+def dataset_names(g: h5py.Group, path: str | Path) -> list[str]:
+    """Names of the members of ``g`` (no link is followed: refusals come with the reads)."""
+    try:
+        return [n.decode() if isinstance(n, bytes) else str(n) for n in g.keys()]
+    except _H5_ERRORS:
+        raise ArtifactError(f"{path}: the members of {g.name} are unreadable") from None
+
+
 # ----------------------------------------------------------------------------- reading: the model
 
 

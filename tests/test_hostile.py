@@ -757,3 +757,23 @@ def test_random_yaml_loads_as_pyyaml_or_is_a_config_error(text):
         return  # PyYAML fails where this loader reads plain strings (`=`, dates)
     if not _has_date(expected):
         assert repr(got) == repr(expected)
+
+
+def test_other_hdf5_files_get_the_same_refusals(base, tmp_path):
+    """open_hdf5/read_dataset, for HDF5 inputs that are not artifacts (a trajectory file)."""
+    p = tmp_path / "path.h5"
+    with h5py.File(p, "w") as f:
+        f["t"] = np.linspace(0, 1, 11)
+        f["x"] = h5py.ExternalLink(str(base["secret"]), "/flight/x")
+        f.create_dataset("y", shape=(11,), dtype="f8", external=[(str(base["raw"]), 0, 88)])
+        f["name"] = np.array(["a"] * 11, dtype=h5py.string_dtype())
+    with art.open_hdf5(p) as f:
+        assert sorted(art.dataset_names(f, p)) == ["name", "t", "x", "y"]
+        np.testing.assert_array_equal(art.read_dataset(f, "t", p, (None,)), np.linspace(0, 1, 11))
+        assert art.read_dataset(f, "z", p, required=False) is None
+        for name, what in (("x", "external link"), ("y", "external files"), ("name", "holds strings")):
+            with pytest.raises(ArtifactError, match=what):
+                art.read_dataset(f, name, p, (11,))
+    with pytest.raises(ArtifactError, match="FIFO"):
+        with art.open_hdf5(base["fifo"]):
+            pass
