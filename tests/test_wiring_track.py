@@ -189,3 +189,20 @@ def test_step_solves_28_41_and_applies_u_at_0(disturbed_plan, cfg):
         n_sat += int(np.any(np.isclose(w, np.repeat(P.u_min, P.t_c.size), atol=1e-7)
                             | np.isclose(w, np.repeat(P.u_max, P.t_c.size), atol=1e-7)))
     assert n_sat >= 1  # at least one of these steps has an active bound: the box matters
+
+
+def test_tracker_passes_the_warm_start_on(plan, cfg):
+    """Each step is warm-started from the previous step's dual (track.py: step): along the plan,
+    after the first step, the active set barely changes and most solves are one equality-
+    constrained solve (gfdg.py docstring); cold solves of the same steps need more."""
+    tr = _tracker(plan, cfg, None)
+    cold = _tracker(plan, cfg, None)
+    offset = 5e-2 * np.random.default_rng(3).standard_normal(plan.model.n)  # saturates some bounds
+    warm_it, cold_it = [], []
+    for k in range(plan.t.size):
+        x0 = plan.x[k] + offset  # consecutive problems differ little, as in closed loop
+        warm_it.append(tr.step(k, x0).iterations)
+        cold.reset()
+        cold_it.append(cold.step(k, x0).iterations)
+    assert np.median(warm_it[1:]) == 1
+    assert sum(warm_it) < sum(cold_it)
