@@ -23,10 +23,10 @@ controller:
   R: [1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3]
   solver: gfdg
   # The online problem (README, "Design choices"): the plan's 5 Laguerre functions
-  # zero-padded to 8 (exact: the functions of one lambda are nested) and Gauss-Radau
+  # zero-padded to 12 (exact: the functions of one lambda are nested) and Gauss-Radau
   # instants (t_1 = 0: the applied input is itself constrained). The paper's online law is
   # s: 5 with gauss-laguerre; where the box binds it settles far off the path.
-  s: 8
+  s: 12
   t_constraints: gauss-radau
   offset_free: false  # the paper flew without an in-flight estimate; see configs/circle_wind.yaml
 generation:

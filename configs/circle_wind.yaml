@@ -2,7 +2,7 @@
 # that the path crosses and aerodynamic drag, on top of configs/circle.yaml's
 # centre-of-mass offset, gain errors and flap biases. This is the configuration to start
 # from for real work (README, "Which configuration to start from"): the online basis of
-# the defaults (s = 8, Gauss-Radau instants), the offset-free in-flight estimate for what
+# the defaults (s = 12, Gauss-Radau instants), the offset-free in-flight estimate for what
 # is constant, and the trial-to-trial learning (Section V) for what repeats along the path.
 name: circle_wind
 model:
@@ -18,7 +18,7 @@ controller:
   Q: [200, 200, 30, 10, 10, 10, 40, 40, 10, 10, 10, 5]
   R: [1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3]
   solver: gfdg
-  s: 8                     # online basis (the plan's 5, zero-padded exactly)
+  s: 12                    # online basis (the plan's 5, zero-padded exactly)
   t_constraints: gauss-radau
   offset_free: true        # in-flight estimate of the constant part of the disturbance
   offset_free_gain: 0.05   # time constant ~20 periods (0.2 s)

@@ -118,7 +118,7 @@ def run_bench(model: LinearModel | None = None, *, s: int | None = None, lam: fl
     ----------
     model : linear model (default: the Flying Platform, ``vehicle.default_model()``)
     s, lam : online basis size (default: the config default for the paper's plan,
-        :func:`lmpc_cli.config.online_s_default` of 5, i.e. 8) and decay lambda (1/s)
+        :func:`lmpc_cli.config.online_s_default` of 5, i.e. 12) and decay lambda (1/s)
     t_constraints : the online constraint instants (default Gauss-Radau, the config default)
     Q, R : weights of (28) (default: Section VI-C; R must match the model's m)
     n_closed : number of closed-loop runs, each ``duration`` s at 1/Ts Hz

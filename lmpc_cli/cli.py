@@ -246,7 +246,7 @@ def bench(
     scaling: Annotated[bool, typer.Option(help="GFDG time as s grows (3-10) and dmpc time as its horizon "
                                                 "grows, with the fitted growth rates.")] = False,
     seed: Annotated[int, typer.Option(min=0)] = 0,
-    s: Annotated[Optional[int], typer.Option("--s", min=1, max=30, help="Online basis size (default 8, the "
+    s: Annotated[Optional[int], typer.Option("--s", min=1, max=30, help="Online basis size (default 12, the "
                                                                       "config default for the paper's s = 5).")] = None,
     t_constraints: Annotated[str, typer.Option(help="Online constraint instants: gauss-radau or "
                                                     "gauss-laguerre (the paper's).")] = "gauss-radau",
@@ -317,6 +317,7 @@ def compare(
     plot: Annotated[bool, typer.Option(help="Write compare_xy.png.")] = True,
 ) -> None:
     """Fly the experiment with each controller, without and with learning, and tabulate."""
+    from . import artifacts as art
     from .compare import compare_markdown, run_compare
     from .config import write_config_variant
 
@@ -330,6 +331,7 @@ def compare(
             if not isinstance(section, dict):
                 raise ConfigError(f"--trajectory: expected a JSON mapping, got {trajectory!r}")
             out.mkdir(parents=True, exist_ok=True)
+            art.check_output(out / "config.yaml", inputs=(config,))
             path = write_config_variant(config, out / "config.yaml", trajectory=section)
         names = tuple(c.strip() for c in controllers.split(",") if c.strip())
         return run_compare(path, out, trials=trials, controllers=names, plant=plant, plot=plot,

@@ -18,15 +18,25 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
+from . import safe_yaml
 from .errors import ConfigError
 from .models import LinearModel, model_from_mapping
 from .problem import Basis, make_basis
 from .validate import nonnegative, positive, weight_matrix
 
+#: Largest number of intervals N generated unless the config allows more
+#: (``generation.max_intervals``): 20 min of trajectory at the paper's T = 0.05 s, about a
+#: minute of generation on a small machine (``benchmarks/generation_time.py``). Each
+#: interval is one QP of (19)-(23).
+MAX_INTERVALS = 24_000
+
+#: the online basis by default (README, "Design choices", for the measurements behind it)
+ONLINE_S = 12
+
+
 def online_s_default(plan_s: int) -> int:
-    """The online basis by default: the plan's s plus 3 (8 for the paper's s = 5; README,
-    "Design choices", for the measurements behind it)."""
-    return int(plan_s) + 3
+    """The online basis by default: :data:`ONLINE_S`, or the plan's s where that is larger."""
+    return max(ONLINE_S, int(plan_s))
 
 
 #: Section VI-C of the paper
@@ -75,6 +85,7 @@ class GenerationConfig:
     R_bar : (m, m) input-effort weight
     beta : start weighting e^{-2 beta t} of the fit (13), 1/s;
         0 is the paper's unweighted fit (../shared/notes/generation.md)
+    max_intervals : largest number of intervals N a plan may have (:data:`MAX_INTERVALS`)
     """
 
     T: float
@@ -82,6 +93,7 @@ class GenerationConfig:
     Q_bar: np.ndarray
     R_bar: np.ndarray
     beta: float
+    max_intervals: int = MAX_INTERVALS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,13 +171,7 @@ def load_config(path: str | Path) -> ExperimentConfig:
 
 def load_config_text(text: str, source: str = "<config>", base_dir: Path | None = None) -> ExperimentConfig:
     """Parse YAML text and validate it (see :func:`load_config`)."""
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or "syntax error"
-        raise ConfigError(f"{source}: YAML syntax error{where}: {problem}") from None
+    raw = safe_yaml.load(text, source)  # aliases, depth and tags bounded (lmpc_cli.safe_yaml)
     if raw is None:
         raise ConfigError(f"{source}: file is empty")
     if not isinstance(raw, Mapping):
@@ -241,7 +247,7 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     t_c_online = online.rule if online.rule != "explicit" else online.t_c.tolist()
     controller = ControllerConfig(Ts, Q, R, solver, tol, max_iter, online.s, t_c_online, offset_free, of_gain)
 
-    gsec = _section(raw, "generation", {"T", "N_pred", "Q_bar", "R_bar", "beta"})
+    gsec = _section(raw, "generation", {"T", "N_pred", "Q_bar", "R_bar", "beta", "max_intervals"})
     T = positive(gsec.get("T", 0.05), "generation.T")
     ratio = T / Ts
     if abs(ratio - round(ratio)) > 1e-9 * ratio:
@@ -250,7 +256,8 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     Q_bar = _weights(gsec.get("Q_bar", [1e4] * n), model.state_names, "generation.Q_bar", False)
     R_bar = _weights(gsec.get("R_bar", [1e-4] * m), model.input_names, "generation.R_bar", True)
     beta = nonnegative(gsec.get("beta", 0.0), "generation.beta")
-    generation = GenerationConfig(T, N_pred, Q_bar, R_bar, beta)
+    max_intervals = positive(gsec.get("max_intervals", MAX_INTERVALS), "generation.max_intervals", integer=True)
+    generation = GenerationConfig(T, N_pred, Q_bar, R_bar, beta, max_intervals)
 
     lsec = _section(raw, "learning", {"Q_KF", "R_KF", "P0", "T_v", "r"})
     Q_KF = _weights(lsec.get("Q_KF", [0.1] * nv), tuple(f"v{i + 1}" for i in range(nv)), "learning.Q_KF", False)
@@ -306,7 +313,7 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
                        "max_iter": max_iter, "s": online.s, "t_constraints": t_c_online,
                        "offset_free": offset_free, "offset_free_gain": of_gain},
         "generation": {"T": T, "N_pred": N_pred, "Q_bar": Q_bar.tolist(), "R_bar": R_bar.tolist(),
-                       "beta": beta},
+                       "beta": beta, "max_intervals": max_intervals},
         "trajectory": traj,
         "learning": {"Q_KF": Q_KF.tolist(), "R_KF": R_KF.tolist(), "P0": P0.tolist(), "T_v": T_v, "r": r},
         "simulation": dict(sim),
@@ -351,7 +358,7 @@ def write_config_variant(base: str | Path, out: str | Path, validate: bool = Tru
     nothing is written when it does not load; the file is written atomically.
     """
     base = Path(base)
-    cfg = yaml.safe_load(base.read_text())
+    cfg = safe_yaml.load(base.read_text(), str(base))
     model = cfg.get("model", {})
     if isinstance(model, dict) and model.get("vehicle") and not Path(str(model["vehicle"])).is_absolute():
         model["vehicle"] = str((base.parent / model["vehicle"]).resolve())
@@ -370,5 +377,5 @@ def write_config_variant(base: str | Path, out: str | Path, validate: bool = Tru
     if validate:  # before writing: a copy that does not load is never left behind
         load_config_text(text, source=str(out), base_dir=out.resolve().parent)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out, text)
+    write_text_atomic(out, text, inputs=(base,))
     return out

@@ -25,7 +25,7 @@ keeps the problem's form (Gramian and projections of the weighted basis; see
 Cost: every interval touches only the desired samples inside its window
 (found by bisection, :class:`_WindowLookup`), so generation time is linear in
 the number of intervals N; N above ``max_intervals`` (default
-:data:`MAX_INTERVALS`) is refused before any work.
+:data:`lmpc_cli.config.MAX_INTERVALS`) is refused before any work.
 """
 
 from __future__ import annotations
@@ -38,15 +38,10 @@ import numpy as np
 
 from . import basis
 from .artifacts import Learned, Plan
-from .config import ExperimentConfig
+from .config import MAX_INTERVALS, ExperimentConfig
 from .errors import ArtifactError, ConfigError, InfeasibleError
 from .problem import dynamics_matrices
 from .trajectories import Desired, desired_from_mapping
-
-#: Largest number of intervals N generated unless the caller allows more: 20 min of
-#: trajectory at the paper's T = 0.05 s, about a minute of generation on a small machine
-#: (``benchmarks/generation_time.py``). Each interval is one QP of (19)-(23).
-MAX_INTERVALS = 24_000
 
 #: calls of ``progress`` per generation, at most (plus one after the last interval)
 PROGRESS_STEPS = 200
@@ -64,7 +59,7 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     progress : optional callable(done, total): called every N / PROGRESS_STEPS intervals
         (rounded up) and after the last one
     max_intervals : refuse plans of more intervals than this (None: no limit); by default
-        ``cfg.generation.max_intervals`` if the config has that key, else :data:`MAX_INTERVALS`
+        ``cfg.generation.max_intervals`` (default :data:`lmpc_cli.config.MAX_INTERVALS`)
 
     Raises
     ------
@@ -79,7 +74,7 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     steps = int(round(T / Ts))
     N = max(int(math.ceil(desired.duration / T - 1e-9)), 1)
     if max_intervals == "config":
-        max_intervals = getattr(gen, "max_intervals", MAX_INTERVALS)
+        max_intervals = gen.max_intervals
     check_size(N, T, max_intervals, cfg.source)
     lookup = _WindowLookup(desired)
     spec = lookup.specified

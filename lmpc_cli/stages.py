@@ -44,6 +44,7 @@ def run_generate(config: str | Path, out: str | Path, disturbance: str | Path | 
     """``lmpc generate``: Section III, (40) with a learned disturbance."""
     from .generate import generate
 
+    art.check_output(out, inputs=(config, disturbance))
     cfg = load_config(config)
     learned = art.read_learned(disturbance) if disturbance is not None else None
     if learned is not None:
@@ -52,7 +53,7 @@ def run_generate(config: str | Path, out: str | Path, disturbance: str | Path | 
         if learned.trajectory_key and learned.trajectory_key != key:
             raise ArtifactError(f"{disturbance}: learned on another trajectory than {config} describes")
     plan = generate(cfg, learned=learned, progress=progress)
-    art.write_plan(out, plan)
+    art.write_plan(out, plan, inputs=(config, disturbance))
     return plan
 
 
@@ -80,6 +81,7 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
     hold_opt = parse_hold(hold) if hold is not None else None
     if hold_opt is not None and plant.startswith("udp://"):
         raise ConfigError("--hold: fault injection is for the in-process plants (sim, linear), not udp://")
+    art.check_output(out, inputs=(plan_path, config))  # before the vehicle is armed
     plan = art.read_plan(plan_path)
     if config is not None:
         cfg = load_config(config)
@@ -104,7 +106,7 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
                          handshake_timeout_s=handshake_timeout_s)
     else:
         flight = fly(plan, sha, cfg, opts, progress=progress)
-    art.write_flight(out, flight, plan.model)
+    art.write_flight(out, flight, plan.model, inputs=(plan_path, config))
     return flight
 
 
@@ -115,6 +117,7 @@ def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None
     """``lmpc learn``: Algorithm 1, the Kalman filter (33)-(36) and the fit (37)-(39)."""
     from . import learn
 
+    art.check_output(out, inputs=(flight_path, prior))
     fl = art.read_flight(flight_path)
     if fl.model is None:
         raise ArtifactError(f"{flight_path}: flight log has no model group")
@@ -154,7 +157,7 @@ def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None
     lr = art.Learned(trial=trial, T_v=lc.T_v, r=lc.r, flight_sha256=flight_sha, G=model.G,
                      v_mean=v_m, v_var=P_m, eta_v=eta_v, s=cfg.basis.s, lam=cfg.basis.lam, Ts=Ts,
                      model_fingerprint=model.fingerprint(), config_yaml=cfg.to_yaml(), trajectory_key=key)
-    art.write_learned(out, lr)
+    art.write_learned(out, lr, inputs=(flight_path, prior))
     return lr
 
 
@@ -176,6 +179,8 @@ def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
     from .plots import plot_report
 
     run_dir = Path(run_dir)
+    for name in ("summary.json", "summary.md"):
+        art.check_output(run_dir / name)
     trials = trial_dirs(run_dir)
     if not trials:
         raise ConfigError(f"{run_dir}: no trial_K folders with flights")

@@ -84,7 +84,7 @@ def weight_matrix(value: Any, name: str, size: int, definite: bool) -> np.ndarra
     largest entry) and positive definiteness (``definite=True``) or positive
     semi-definiteness, with eigenvalue tolerance scaled by the largest entry.
     """
-    arr = np.array(value, dtype=float) if not isinstance(value, np.ndarray) else value.astype(float)
+    arr = as_array(value, name)  # one conversion: ragged or non-numeric input is a ConfigError
     if arr.ndim == 1:
         arr = as_array(arr, name, (size,))
         arr = np.diag(arr)

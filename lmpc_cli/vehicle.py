@@ -38,9 +38,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
-from . import frames
+from . import frames, safe_yaml
 from .errors import ConfigError
 from .models import LinearModel, make_model
 from .validate import as_array, nonnegative, positive
@@ -411,10 +410,7 @@ def params_from_mapping(cfg: Mapping[str, Any], base_dir: Path | None = None,
             text = path.read_text()
         except OSError as exc:
             raise ConfigError(f"{where}.vehicle: cannot read {str(path)!r}: {exc.strerror}") from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{where}.vehicle: {str(path)!r} is not valid YAML: {exc}") from None
+        data = safe_yaml.load(text, f"{where}.vehicle ({path})")
         if data is None:
             data = {}
         _merge(values, data, f"{where}.vehicle ({path.name})")

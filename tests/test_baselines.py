@@ -229,10 +229,10 @@ def test_tiny_compare_writes_the_table(short, tmp_path):
         assert all(row["status"] == "completed" for row in r["trials"])
         assert r["applied_violation"] <= 1e-12
         assert (out / name / "trial_2" / "flight.h5").is_file() and (out / name / "trial_1" / "learned.h5").is_file()
-    assert back["controllers"]["pmpc"]["sizes"]["variables"] == (12 + 9) * 8  # (n + m) s, online s = 8
+    assert back["controllers"]["pmpc"]["sizes"]["variables"] == (12 + 9) * 12  # (n + m) s, online s = 12
     assert back["controllers"]["dmpc"]["sizes"]["variables"] == 11 * 12 + 10 * 9
     assert "between_instants_violation" in back["controllers"]["pmpc"]
     assert "dmpc_over_pmpc_solve_median" in s["ratios"]
     md = (out / "compare.md").read_text()
-    # (n + m) s variables, n s + n equalities, m s bounds at the online s = 8 with Gauss-Radau instants
-    assert "| pmpc | gfdg (s = 8, gauss-radau) | 168 | 108 | 72 |" in md and "| dmpc | cvxpy-osqp | 222 |" in md
+    # (n + m) s variables, n s + n equalities, m s bounds at the online s = 12 with Gauss-Radau instants
+    assert "| pmpc | gfdg (s = 12, gauss-radau) | 252 | 156 | 108 |" in md and "| dmpc | cvxpy-osqp | 222 |" in md

@@ -562,10 +562,6 @@ def test_outputs_follow_the_umask(tmp_path, umask):
         assert (tmp_path / name).stat().st_mode & 0o777 == 0o666 & ~umask, name
 
 
-def _wired(module: str) -> bool:
-    return "check_output" in inspect.getsource(importlib.import_module(module))
-
-
 @pytest.fixture
 def cli_inputs(tmp_path, base) -> dict:
     """A config, a plan, a flight and an estimate as inputs of the stages; plus links to them."""
@@ -584,7 +580,6 @@ def cli_inputs(tmp_path, base) -> dict:
     return d
 
 
-@pytest.mark.skipif(not _wired("lmpc_cli.stages"), reason="stages do not call artifacts.check_output yet")
 @pytest.mark.parametrize("args", [
     ["generate", "{cfg}", "-o", "{cfg}"], ["generate", "{cfg}", "-o", "{soft}"],
     ["generate", "{cfg}", "-o", "/dev/null"], ["generate", "{cfg}", "-o", "{fifo}"],
@@ -608,8 +603,6 @@ def test_cli_refuses_bad_outputs_before_any_work(cli_inputs, args, monkeypatch):
     assert cli_inputs["fifo"].is_fifo()
 
 
-@pytest.mark.skipif("safe_yaml" not in inspect.getsource(importlib.import_module("lmpc_cli.config")),
-                    reason="config.py does not use safe_yaml yet")
 @pytest.mark.parametrize("where", ["top", "model"])
 def test_a_bomb_in_an_embedded_config_is_refused_quickly(base, tmp_path, where):
     from lmpc_cli.stages import config_of

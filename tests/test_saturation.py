@@ -83,10 +83,10 @@ def test_padding_represents_the_same_signal_and_commutes_with_the_shift(circle):
 
 
 def test_tracker_reference_is_the_plan_whatever_the_online_basis(circle):
-    """The tracker's reference x_ref(t_k), u_ref(t_k) with s = 8 equals the plan's samples."""
+    """The tracker's reference x_ref(t_k), u_ref(t_k) with s = 12 equals the plan's samples."""
     cfg, plan = circle
-    tr = make_controller("pmpc", plan, cfg, s=8, t_constraints="gauss-radau")
-    assert tr.qp.s == 8 and tr.qp.basis.rule == "gauss-radau"
+    tr = make_controller("pmpc", plan, cfg)
+    assert tr.qp.s == 12 and tr.qp.basis.rule == "gauss-radau"
     assert np.max(np.abs(tr.x_ref - plan.x)) < 1e-10
     assert np.max(np.abs(tr.u_ref - plan.u)) < 1e-10
 
@@ -102,10 +102,10 @@ def test_padding_below_the_plan_is_refused():
 def test_controller_options_are_validated_and_recorded(tmp_path):
     cfg = load_config(CONFIGS / "circle.yaml")
     c = cfg.resolved["controller"]
-    assert (c["s"], c["t_constraints"], c["offset_free"]) == (8, "gauss-radau", False)
+    assert (c["s"], c["t_constraints"], c["offset_free"]) == (12, "gauss-radau", False)
     bare = write_config(tmp_path, CONFIGS / "quadrotor.yaml")
     q = load_config(bare)
-    assert q.controller.s == q.basis.s + 3 and q.controller.t_constraints == "gauss-radau"  # the defaults
+    assert q.controller.s == max(12, q.basis.s) and q.controller.t_constraints == "gauss-radau"  # defaults
     bad = [({"s": 4}, "controller.s: the online basis must be at least basis.s = 5"),
            ({"s": 0}, "controller.s: must be a positive integer"),
            ({"t_constraints": "gauss"}, "controller.t_constraints"),
@@ -133,7 +133,7 @@ def test_flight_log_records_the_online_problem_and_the_box(tmp_path, short_circl
     assert r.exit_code == 0, r.output
     fl = art.read_flight(out)
     ex = fl.extra
-    assert (ex["online_s"], ex["online_t_constraints"], bool(ex["offset_free"])) == (8, "gauss-radau", False)
+    assert (ex["online_s"], ex["online_t_constraints"], bool(ex["offset_free"])) == (12, "gauss-radau", False)
     assert ex["hold_t0_s"] == 0.5 and ex["hold_periods"] == 7
     assert 0 <= ex["steps_at_box_pct"] <= 100 and ex["commanded_violation"] >= 0
     k0 = 50
