@@ -20,7 +20,7 @@ controller:
   Ts: 0.01            # s, 100 Hz
   # Q, R: Section VI-C (defaults); state order x y z vx vy vz roll pitch yaw wx wy wz
   Q: [200, 200, 30, 10, 10, 10, 40, 40, 10, 10, 10, 5]
-  R: [1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3]
+  R: [1.7e-3, 0.85e-3, 15.0e-3, 1.7e-3, 0.85e-3, 15.0e-3, 1.7e-3, 0.85e-3, 15.0e-3]
   solver: gfdg
   # The online problem (README, "Design choices"): the plan's 5 Laguerre functions
   # zero-padded to 12 (exact: the functions of one lambda are nested) and Gauss-Radau

@@ -16,7 +16,7 @@ basis:
 controller:
   Ts: 0.01
   Q: [200, 200, 30, 10, 10, 10, 40, 40, 10, 10, 10, 5]
-  R: [1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3, 1.7e-3, 0.85e-3, 15e-3]
+  R: [1.7e-3, 0.85e-3, 15.0e-3, 1.7e-3, 0.85e-3, 15.0e-3, 1.7e-3, 0.85e-3, 15.0e-3]
   solver: gfdg
   s: 12                    # online basis (the plan's 5, zero-padded exactly)
   t_constraints: gauss-radau
@@ -38,16 +38,17 @@ trajectory:
 learning:
   Q_KF: 0.1
   R_KF: 1.0e-5
-  T_v: 1.0
+  T_v: 0.5                 # s; Table I has 1.0: half that resolves the one-second crossing of the jet
   r: 0.1
 simulation:
   disturbance_scale: 1.5
-  # A jet of air across the left of the circle (a fan or an open door): 0.6 N peak
-  # (0.2 m/s^2 on the 3 kg vehicle) along +x, a Gaussian region of 4 cm radius centred
-  # on the path; the vehicle crosses it in about a second.
-  jet_force: [4.0, -2.0, 0.0]    # N, before disturbance_scale (x 1.5: 6.7 N)
+  # A jet of air across the left of the circle (a fan or an open door): 8.4 N peak
+  # (2.8 m/s^2 on the 3 kg vehicle, a leaf blower at close range) along (+x, -y), a
+  # Gaussian region of 5 cm radius centred on the path; the vehicle crosses it in about
+  # a second, faster than the in-flight estimate (0.2 s lag) follows it.
+  jet_force: [5.0, -2.5, 0.0]    # N, before disturbance_scale (x 1.5: 8.4 N)
   jet_center: [-0.1, 0.1, 0.0]   # m, world frame
   jet_radius: 0.05               # m
-  # Linear drag: 0.67 N s/m x 1.5 = 1 N s/m, 0.1 N at the circle's 0.1 m/s.
+  # Linear drag: 2 N s/m x 1.5 = 3 N s/m, 0.3 N at the circle's 0.1 m/s.
   drag: 2.0
 seed: 0

@@ -19,7 +19,8 @@ document is composed, before anything is built:
 - a config holds only mappings, lists, strings, integers, floats, booleans and
   null: any other tag is refused. Dates and ``=`` stay strings (YAML 1.1 would
   make them ``datetime.date`` and ``!!value``); merge keys ``<<`` are allowed;
-- a key given twice in one mapping is refused (YAML would keep the last one silently).
+- a key given twice in one mapping is refused (YAML would keep the last one silently);
+- an exponent without a dot (``15e-3``) is a float, as in YAML 1.2 (YAML 1.1 makes it a string).
 
 Every refusal is a :class:`~lmpc_cli.errors.ConfigError` of one line naming
 the source and the line. :func:`brief` renders any value for an error message
@@ -28,6 +29,7 @@ in bounded time and size.
 
 from __future__ import annotations
 
+import re
 from typing import Any, Iterator
 
 import numpy as np
@@ -56,6 +58,7 @@ class _Loader(yaml.SafeLoader):
         first: [(tag, rx) for tag, rx in resolvers if tag not in _AS_STRINGS]
         for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
     }
+
 
     def __init__(self, text: str, source: str, max_alias_nodes: int, max_depth: int):
         super().__init__(text)
@@ -124,6 +127,13 @@ class _Loader(yaml.SafeLoader):
         except (ValueError, OverflowError) as exc:  # e.g. an integer of more than 4300 digits
             problem = " ".join(str(exc).split())[:100]
             raise self.refuse(node.start_mark, f"cannot read the value: {problem}") from None
+
+
+# YAML 1.1 (PyYAML) reads an exponent without a dot (``15e-3``, ``1E6``) as a string; YAML 1.2
+# and every engineer read it as a number: here it is a float.
+_EXP_FLOAT = re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$")
+for _first in "-+0123456789":
+    _Loader.yaml_implicit_resolvers.setdefault(_first, []).insert(0, (_Y + "float", _EXP_FLOAT))
 
 
 def _short_tag(tag: str) -> str:

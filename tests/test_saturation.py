@@ -336,3 +336,24 @@ def test_the_paper_laws_second_fixed_point_no_longer_exists(tmp_path):
     for _ in range(500):
         x = F_new(x)
     assert np.hypot(*x[:2]) < 0.02  # the loop leaves that state for the one near the path
+
+
+def test_learning_earns_its_place_beside_the_offset_free_estimate(tmp_path):
+    """configs/circle_wind.yaml (a wind jet across the path and drag; the offset-free estimate
+    on): the estimate cannot anticipate the jet, the learned disturbance of trial 1 can. Six
+    trials end at 0.39 of the first (README); here the second trial must be below 0.6 of it."""
+    from lmpc_cli.stages import run_fly, run_generate, run_learn
+
+    cfg_path = CONFIGS / "circle_wind.yaml"
+    rms = []
+    prior = None
+    for k in (1, 2):
+        plan = run_generate(cfg_path, tmp_path / f"plan{k}.h5", disturbance=prior)
+        fl = run_fly(tmp_path / f"plan{k}.h5", tmp_path / f"flight{k}.h5", trial=k)
+        assert fl.status == "completed" and fl.extra["offset_free"]
+        rms.append(tracking_errors(fl, plan)["rms_des_m"])
+        if k == 1:
+            run_learn(tmp_path / "flight1.h5", tmp_path / "learned1.h5")
+            prior = tmp_path / "learned1.h5"
+    assert rms[0] > 2e-3  # the jet is felt in trial 1 (2.6 mm RMS in the six-trial run)
+    assert rms[1] < 0.6 * rms[0], rms
