@@ -131,7 +131,7 @@ def gramian(s: int, lam: float, T: float = np.inf, beta: float = 0.0) -> np.ndar
 
     solves the Lyapunov equation below eq. (18) with ``M_lambda - beta I`` in
     place of ``M_lambda`` and ``e^{-beta T} tau(T)`` in place of ``tau(T)``
-    (see ../shared/notes/generation.md):
+    (see docs/generation.md):
 
     .. math:: (M_\lambda-\beta I) J + J (M_\lambda-\beta I)^T
               = e^{-2\beta T}\tau(T)\tau(T)^T - \tau(0)\tau(0)^T
@@ -242,7 +242,7 @@ def gauss_laguerre_instants(s: int, lam: float) -> tuple[np.ndarray, np.ndarray]
 
     .. math:: \sum_i W_i \tau(t_i)\tau(t_i)^T = \int_0^\infty \tau\tau^T dt = I
 
-    (../shared/notes/solver.md, section 2).
+    (docs/solver.md, section 2).
 
     Returns
     -------

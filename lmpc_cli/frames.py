@@ -1,6 +1,6 @@
 """Frames, state order and input order: fixed here, once, for the whole package.
 
-Conventions (see ../shared/ARTIFACTS.md and the paper, Section VI-B):
+Conventions (see docs/ARTIFACTS.md and the paper, Section VI-B):
 
 * SI units; time in s; angles in rad; forces in N.
 * World frame: x, y horizontal, z up (gravity along -z).
