@@ -162,10 +162,9 @@ class Tracker:
             self.estimator.observe(k, x0)
         res = self.solver.solve(self.data(k, x0), warm=self._warm)
         self._warm = self.solver.shift_warm(res.dual, self._shift_dt) if res.dual is not None else None
-        if self.estimator is not None:
-            u_s = self.estimator.target[1]
-            res.u0 = np.clip(res.u0 + u_s, self.qp.u_min, self.qp.u_max)
-            res.u0_raw = self.qp.U0 @ res.eta_u + u_s
+        if self.estimator is not None:  # the input in force is u_s + u(0), the QP's bounds shifted by u_s
+            res.u0_raw = self.qp.U0 @ res.eta_u + self.estimator.target[1]
+            res.u0 = np.clip(res.u0_raw, self.qp.u_min, self.qp.u_max)
             self.estimator.applied(k, x0, res.u0)
         return res
 

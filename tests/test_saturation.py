@@ -357,3 +357,26 @@ def test_learning_earns_its_place_beside_the_offset_free_estimate(tmp_path):
             prior = tmp_path / "learned1.h5"
     assert rms[0] > 2e-3  # the jet is felt in trial 1 (2.6 mm RMS in the six-trial run)
     assert rms[1] < 0.6 * rms[0], rms
+
+
+def test_offset_free_input_is_the_target_plus_u0_inside_the_box(circle):
+    """With a target u_s the QP bounds w' by [u_min - u_s - u_ref, u_max - u_s - u_ref]; with
+    Gauss-Radau instants (t_1 = 0) the input in force u_s + (I_m kron tau(0))^T eta_u is then
+    inside the box itself, and is what is applied, unclipped (a target of either sign)."""
+    cfg, plan = circle
+    tr = make_controller("pmpc", plan, cfg, offset_free=True)
+    m, s_on = plan.model.m, tr.qp.s
+    U0 = np.kron(np.eye(m), np.sqrt(2 * plan.lam) * np.ones((1, s_on)))  # I_m kron tau(0)^T
+    rng = np.random.default_rng(3)
+    span = plan.model.u_max - plan.model.u_min
+    for sign in (1.0, -1.0):
+        tr.reset()
+        u_s = sign * 0.3 * span * rng.uniform(0.5, 1.0, size=m)
+        tr.estimator.target = (np.zeros(plan.model.n), u_s)
+        tr.estimator.observe = lambda k, x: None  # keep the target fixed for this step
+        res = tr.step(100, plan.x[100] + 0.01 * rng.normal(size=plan.model.n))
+        raw = U0 @ res.eta_u + u_s
+        np.testing.assert_allclose(res.u0_raw, raw, atol=1e-12)
+        assert np.all(raw >= plan.model.u_min - 1e-9) and np.all(raw <= plan.model.u_max + 1e-9)
+        np.testing.assert_allclose(res.u0, np.clip(raw, plan.model.u_min, plan.model.u_max), atol=1e-12)
+        assert np.max(np.abs(res.u0 - raw)) < 1e-9
