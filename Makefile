@@ -60,20 +60,36 @@ $(OUT)/config.yaml: FORCE | $(STAMP)
 $(OUT)/trial_1/plan.h5: $(OUT)/config.yaml
 	$(LMPC) generate $(CONFIG) -o $@ $(LMPC_FLAGS)
 
+# flight.h5 only ever holds a completed flight of the plan beside it: an interrupted or
+# aborted flight (Ctrl-C, SIGTERM, a safety abort) is written to flight.aborted.h5 and the
+# target is removed, so the next run flies again; a kill leaves at most a temporary file.
+# An aborted flight.h5 of an older lmpc is set aside as flight.aborted.h5 and flown again.
 define TRIAL_RULES
 $(OUT)/trial_$(1)/flight.h5: $(OUT)/trial_$(1)/plan.h5
-	$(LMPC) fly $$< -o $$@ --trial $(1) $(LMPC_FLAGS)
+	@rm -f $$@
+	$(LMPC) fly $$< -o $$@ --aborted-out $(OUT)/trial_$(1)/flight.aborted.h5 --trial $(1) $(LMPC_FLAGS)
 endef
+
+# lmpc learn, or: the flight is an aborted one (older lmpc) -> set it aside, fly again, learn.
+# $(1) flight, $(2) output, $(3) prior option, $(4) trial
+LEARN = $(LMPC) learn $(1) $(3) -o $(2) || { rc=$$$$?; \
+	  if $(LMPC) info $(1) 2>/dev/null | grep -q '"status": "aborted"'; then \
+	    mv -f $(1) $(dir $(1))flight.aborted.h5 && echo "$(1): aborted flight set aside as flight.aborted.h5; flying again" && \
+	    $(LMPC) fly $(dir $(1))plan.h5 -o $(1) --aborted-out $(dir $(1))flight.aborted.h5 --trial $(4) $(LMPC_FLAGS) && \
+	    $(LMPC) learn $(1) $(3) -o $(2); else exit $$$$rc; fi; }
 
 define LATER_TRIAL_RULES
 $(OUT)/trial_$(1)/plan.h5: $(OUT)/trial_$(2)/learned.h5 $(OUT)/config.yaml
 	$(LMPC) generate $(CONFIG) --disturbance $$< -o $$@ $(LMPC_FLAGS)
 $(OUT)/trial_$(1)/learned.h5: $(OUT)/trial_$(1)/flight.h5 $(OUT)/trial_$(2)/learned.h5
-	$(LMPC) learn $$< --prior $(OUT)/trial_$(2)/learned.h5 -o $$@
+	$(call LEARN,$(OUT)/trial_$(1)/flight.h5,$(OUT)/trial_$(1)/learned.h5,--prior $(OUT)/trial_$(2)/learned.h5,$(1))
 endef
 
+define FIRST_LEARN_RULE
 $(OUT)/trial_1/learned.h5: $(OUT)/trial_1/flight.h5
-	$(LMPC) learn $< -o $@
+	$(call LEARN,$(OUT)/trial_1/flight.h5,$(OUT)/trial_1/learned.h5,,1)
+endef
+$(eval $(FIRST_LEARN_RULE))
 
 $(foreach k,$(TRIAL_IDS),$(eval $(call TRIAL_RULES,$(k))))
 $(foreach k,$(wordlist 2,$(words $(TRIAL_IDS)),$(TRIAL_IDS)),$(eval $(call LATER_TRIAL_RULES,$(k),$(shell expr $(k) - 1))))
@@ -108,8 +124,9 @@ mutants: $(STAMP)
 	    pat = re.compile(r"\s*(lmpc_cli(?:\.\w+)*?)\.x[_\u01c1].*?: (.*)"); \
 	    [c[m.group(1)].update([m.group(2).strip()]) for m in map(pat.match, open("results.txt")) if m]; \
 	    c["all"] = sum(c.values(), collections.Counter()); \
-	    print("%-30s %7s %6s %6s  %s" % ("module", "killed", "total", "rate", "not killed")); \
-	    [print("%-30s %7d %6d %5.1f%%  %s" % (k, v["killed"], sum(v.values()), 100.0 * v["killed"] / sum(v.values()), \
+	    run = lambda v: sum(v.values()) - v["not checked"] - v["no tests"]; \
+	    print("%-28s %7s %7s %6s  %s" % ("module", "killed", "checked", "rate", "others (not in the rate: not checked, no tests)")); \
+	    [print("%-28s %7d %7d %5.1f%%  %s" % (k, v["killed"], run(v), 100.0 * v["killed"] / max(run(v), 1), \
 	      dict(x for x in v.items() if x[0] != "killed"))) for k, v in c.items() if sum(v.values())]'
 
 FORCE:
