@@ -24,21 +24,19 @@ cost comparison uses the solver tolerance 1e-6 (relative, gfdg.py docstring) wit
 from __future__ import annotations
 
 import dataclasses
-import inspect
 
 import cvxpy as cp
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.special
 
 from lmpc_cli import basis
+from lmpc_cli.baselines import make_controller
 from lmpc_cli.config import load_config
 from lmpc_cli.generate import generate
 from lmpc_cli.track import Tracker
 from tests.conftest import CONFIGS, write_config
-
-HAS_ONLINE_S = "s" in inspect.signature(Tracker.__init__).parameters
-
 
 @pytest.fixture(scope="module")
 def cfg(tmp_path_factory):
@@ -69,12 +67,17 @@ def _pad(eta, s_from, s_to):
 
 
 def _tracker(plan, cfg, s_online):
+    """The plan's own basis (None), an online s, or the config's online law ("config")."""
     c = cfg.controller
+    if s_online == "config":
+        return make_controller("pmpc", plan, cfg)
     if s_online is None:
         return Tracker(plan, c.Q, c.R)
-    if not HAS_ONLINE_S:
-        pytest.skip("this Tracker has no online basis size")
     return Tracker(plan, c.Q, c.R, s=s_online)
+
+
+def _expected_s(plan, cfg, s_online):
+    return {None: plan.s, "config": cfg.controller.s}.get(s_online, s_online)
 
 
 class Paper:
@@ -112,13 +115,16 @@ class Paper:
         return (j, *out)
 
 
-@pytest.mark.parametrize("s_online", [None, 7])
+@pytest.mark.parametrize("s_online", [None, 7, "config"])
 def test_stage_data_at_every_step(disturbed_plan, cfg, s_online):
     """References, offsets x_b,j and bounds of (28)/(41) at every step, against (27) and (8)-(10)."""
     plan = disturbed_plan
     tr = _tracker(plan, cfg, s_online)
     P = Paper(plan, tr)
-    assert P.s == (plan.s if s_online is None else s_online)
+    assert P.s == _expected_s(plan, cfg, s_online)
+    if s_online == "config":  # Gauss-Radau: t = 0 and the roots of L^(1)_(s-1), over 2 lambda
+        x = np.concatenate([[0.0], scipy.special.roots_genlaguerre(P.s - 1, 1.0)[0]])
+        np.testing.assert_allclose(P.t_c, x / (2 * P.lam), rtol=1e-12, atol=1e-15)
     rng = np.random.default_rng(0)
     lbw, ubw = np.repeat(P.u_min, P.t_c.size), np.repeat(P.u_max, P.t_c.size)
     for k in range(plan.t.size):
@@ -137,7 +143,7 @@ def test_stage_data_at_every_step(disturbed_plan, cfg, s_online):
         np.testing.assert_allclose(tr.u_ref[k], P.U0 @ eur, atol=1e-9)
 
 
-@pytest.mark.parametrize("s_online", [None, 7])
+@pytest.mark.parametrize("s_online", [None, 7, "config"])
 def test_references_are_the_plan(plan, cfg, s_online):
     """Without changes to the plan, the tracker's reference at t_k is the plan sampled at t_k."""
     tr = _tracker(plan, cfg, s_online)
