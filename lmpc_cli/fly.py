@@ -4,8 +4,10 @@ A plant offers ``reset(x0)``, ``step(u_dev, Ts)``, ``measure()``,
 ``true_state`` and ``applied_input`` (see :mod:`lmpc_cli.plants`). The loop
 records everything the ``lmpc.flight`` contract asks for, and ends the flight
 with status ``aborted`` and a reason when the state leaves the safety box,
-becomes non-finite, the solver fails for too many consecutive steps, or the
-user interrupts; the log up to that point is kept.
+becomes non-finite or implausible (:func:`state_fault`, ``safety.state_limits``),
+the solver fails for too many consecutive steps, any run-time fault arises in
+the controller or the plant (:func:`fault_reason`), or the user interrupts; the
+log up to that point is kept.
 """
 
 from __future__ import annotations
@@ -106,6 +108,44 @@ def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
 CONTROLLERS = baselines.CONTROLLERS
 
 
+def state_limits(cfg: ExperimentConfig, n: int) -> np.ndarray:
+    """(n,) the largest plausible |value| of each state (``safety.state_limits``, resolved by
+    :mod:`lmpc_cli.config` with its defaults); infinite where the config has none."""
+    lim = cfg.safety.state_limits
+    if lim is None or np.shape(lim) != (n,):
+        return np.full(n, np.inf)
+    return np.asarray(lim, dtype=float)
+
+
+def state_fault(x: np.ndarray, limits: np.ndarray, names: tuple[str, ...], when: str) -> str | None:
+    """Why a state estimate must not be flown, or None if it may.
+
+    x : (n,) the estimate (absolute, the model's units); limits : (n,) largest plausible
+    |x_i| (``safety.state_limits``); names : the states' names; when : appended to the
+    reason (``at t = 1.20 s``). A non-finite component, or one beyond its limit, is a
+    fault: no command is computed from such a state. Used by the in-process loop
+    (:func:`fly`) and the real-time loop (:func:`lmpc_cli.realtime.fly_udp`) alike.
+    """
+    x = np.asarray(x, dtype=float)
+    bad = np.flatnonzero(~np.isfinite(x))
+    if bad.size:
+        return f"non-finite state estimate ({names[bad[0]]!r} = {x[bad[0]]}) {when}"
+    over = np.flatnonzero(np.abs(x) > limits)
+    if over.size:
+        i = int(over[0])
+        return (f"implausible state estimate: {names[i]!r} = {x[i]:.6g}, beyond its limit {limits[i]:g} "
+                f"(safety.state_limits.{names[i]}) {when}")
+    return None
+
+
+def fault_reason(exc: BaseException, when: str) -> str:
+    """The status reason of a flight ended by an exception of the controller or the plant."""
+    text = " ".join(str(exc).split())
+    if len(text) > 200:
+        text = text[:197] + "..."
+    return f"run-time fault {when}: {type(exc).__name__}: {text}"
+
+
 @contextlib.contextmanager
 def signals_as_flag() -> Iterator[dict]:
     """SIGINT and SIGTERM set ``caught["signal"]`` instead of raising.
@@ -182,6 +222,7 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
     names = plan.model.state_names
     pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
     tilt = [names.index(c) for c in ("roll", "pitch")] if {"roll", "pitch"} <= set(names) else []
+    limits = state_limits(cfg, n)
     plant.reset(plan.x[0])
     wall0 = time.perf_counter()
     consecutive = 0
@@ -196,8 +237,9 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
                 break
             x0 = plant.measure()
             t0 = perf()  # the step runs from the estimate's arrival to the command's departure
-            if not np.all(np.isfinite(x0)):
-                status, reason = "aborted", f"non-finite state estimate at t = {k * Ts:.2f} s"
+            fault = state_fault(x0, limits, names, f"at t = {k * Ts:.2f} s")
+            if fault is not None:
+                status, reason = "aborted", fault
                 break
             if held[k]:  # a stalled controller: the last command (or the trim) stays applied
                 u = U[k - 1] if k > 0 else np.zeros(m)
@@ -232,6 +274,8 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
                 progress(k + 1, K)
     except KeyboardInterrupt:  # outside the main thread, or before the handler was set
         status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
+    except Exception as exc:  # a fault of the controller or the plant: the log so far is kept
+        status, reason = "aborted", fault_reason(exc, f"at t = {k_done * Ts:.2f} s")
     finally:
         stop.close()
     wall = time.perf_counter() - wall0

@@ -34,9 +34,12 @@ newest state then arrived at least that many periods before: states arrive
 half a period before the tick that reads them). Ticks the loop skipped after
 a late wake-up do not count: a stall of the controller's own process is not
 a silent link, since the states sent meanwhile wait in the socket and are
-read at the next tick; the estimate leaves the box
+read at the next tick; the estimate (measured or predicted) is non-finite or beyond
+``safety.state_limits`` (:func:`lmpc_cli.fly.state_fault`, checked before the solver sees
+it); the estimate leaves the box
 ``box_min``/``box_max`` or tilts beyond ``max_tilt``; the solver fails
 ``max_nonconverged`` times in a row; the vehicle reports it disarmed itself;
+any exception of the controller (:func:`lmpc_cli.fly.fault_reason`);
 Ctrl-C or SIGTERM (caught as a flag and acted on at the next tick, when the
 loop runs in the main thread). A completed flight ends with a disarm too (end
 of session). The vehicle's true state is unknown here: ``x_true`` is None.
@@ -57,7 +60,7 @@ import numpy as np
 
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
-from .fly import FlyOptions, make_controller, signal_reason, signals_as_flag
+from .fly import FlyOptions, fault_reason, make_controller, signal_reason, signals_as_flag, state_fault, state_limits
 from .estimate import predict_state, update_model_error
 from .learn import discretize
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
@@ -194,6 +197,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     names = model.state_names
     pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
     tilt = [names.index(c) for c in ("roll", "pitch")] if {"roll", "pitch"} <= set(names) else []
+    limits = state_limits(cfg, n)
 
     X = np.full((K, n), np.nan)
     U = np.full((K, m), np.nan)
@@ -277,6 +281,10 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                         f"no fresh state from the vehicle at {silent} consecutive ticks (the newest is "
                         f"{age / Ts:.1f} periods old) at t = {t_k:.2f} s")
                     break
+                fault = state_fault(x_est, limits, names, f"at t = {t_k:.2f} s")
+                if fault is not None:
+                    status, reason = "aborted", fault
+                    break
                 ts = perf()
                 res = tracker.step(k, x_est)
                 solve_s[k] = perf() - ts
@@ -305,6 +313,8 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                     next_report = k + 10
     except KeyboardInterrupt:
         status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
+    except Exception as exc:  # a fault of the controller or the link: disarm, keep the log so far
+        status, reason = "aborted", fault_reason(exc, f"at t = {k_done * Ts:.2f} s")
     finally:
         stop.close()
         restore_priority(old_sched)
