@@ -12,6 +12,7 @@ fly it.
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -19,16 +20,20 @@ import numpy as np
 import yaml
 
 from . import safe_yaml
+from .safe_yaml import brief
 from .errors import ConfigError
-from .models import LinearModel, model_from_mapping
+from .models import LinearModel, check_laguerre, model_from_mapping
 from .problem import Basis, make_basis
-from .validate import nonnegative, positive, weight_matrix
+from .validate import as_array, nonnegative, positive, weight_matrix
 
 #: Largest number of intervals N generated unless the config allows more
 #: (``generation.max_intervals``): 20 min of trajectory at the paper's T = 0.05 s, about a
 #: minute of generation on a small machine (``benchmarks/generation_time.py``). Each
 #: interval is one QP of (19)-(23).
 MAX_INTERVALS = 24_000
+
+#: largest config seed: a flight's seed 1000 seed + trial must fit the log's int64 attribute
+MAX_SEED = 2**53
 
 #: the online basis by default (README, "Design choices", for the measurements behind it)
 ONLINE_S = 12
@@ -84,7 +89,7 @@ class GenerationConfig:
     Q_bar : (n, n) fit weight (states not specified get zero weight)
     R_bar : (m, m) input-effort weight
     beta : start weighting e^{-2 beta t} of the fit (13), 1/s;
-        0 is the paper's unweighted fit (../shared/notes/generation.md)
+        0 is the paper's unweighted fit (docs/generation.md)
     max_intervals : largest number of intervals N a plan may have (:data:`MAX_INTERVALS`)
     """
 
@@ -122,6 +127,10 @@ class SafetyConfig:
     max_tilt : largest roll or pitch magnitude, rad
     state_timeout_periods : consecutive ticks of the real-time loop (`udp://`) without a fresh state before aborting
     max_nonconverged : consecutive non-converged solves before aborting
+    state_limits : (n,) largest plausible |value| of each state, in the state's units, in the
+        model's state order (``safety.state_limits``, a {state name: limit} mapping; defaults:
+        :func:`default_state_limits`). A state estimate beyond it aborts the flight before
+        any command is computed from it (lmpc_cli.fly.state_fault).
     """
 
     box_min: np.ndarray
@@ -129,6 +138,29 @@ class SafetyConfig:
     max_tilt: float
     state_timeout_periods: int
     max_nonconverged: int
+    state_limits: np.ndarray | None = None
+
+
+#: default plausibility limits of the states by name (units of the Flying Platform's states):
+#: velocities m/s, attitude rad, body rates rad/s; positions come from the safety box
+DEFAULT_STATE_LIMITS = {"vx": 10.0, "vy": 10.0, "vz": 10.0, "roll": math.pi / 2, "pitch": math.pi / 2,
+                        "yaw": 100.0, "wx": 30.0, "wy": 30.0, "wz": 30.0}
+#: the default limit of a state not named above, in its own units
+DEFAULT_STATE_LIMIT = 1e6
+
+
+def default_state_limits(names: tuple[str, ...], box_min: np.ndarray, box_max: np.ndarray) -> dict[str, float]:
+    """{state name: largest plausible |value|} by default: x, y, z the largest magnitude of the
+    safety box on that axis (m); velocities 10 m/s, roll and pitch pi/2 rad, yaw 100 rad, body
+    rates 30 rad/s (:data:`DEFAULT_STATE_LIMITS`); any other state :data:`DEFAULT_STATE_LIMIT`."""
+    out = {}
+    for name in names:
+        if name in ("x", "y", "z"):
+            i = "xyz".index(name)
+            out[name] = float(max(abs(box_min[i]), abs(box_max[i])))
+        else:
+            out[name] = float(DEFAULT_STATE_LIMITS.get(name, DEFAULT_STATE_LIMIT))
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,7 +237,7 @@ def _weights(value: Any, names: tuple[str, ...], where: str, definite: bool) -> 
             diag[names.index(key)] = nonnegative(w, f"{where}.{key}")
         value = diag
     elif isinstance(value, (int, float)) and not isinstance(value, bool):
-        value = np.full(len(names), float(value))  # a scalar: that multiple of the identity
+        value = np.full(len(names), as_array(value, where).item())  # a scalar: that multiple of the identity
     return weight_matrix(value, where, len(names), definite)
 
 
@@ -220,6 +252,7 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
 
     bsec = _section(raw, "basis", {"s", "lambda", "t_constraints"})
     b = make_basis(bsec.get("s", 5), bsec.get("lambda", 5.0), bsec.get("t_constraints", "gauss-laguerre"))
+    check_laguerre(model, b.lam, "model.A")
 
     csec = _section(raw, "controller", {"Ts", "Q", "R", "solver", "tol", "max_iter", "s", "t_constraints",
                                         "offset_free", "offset_free_gain"})
@@ -268,7 +301,7 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     learning = LearningConfig(Q_KF, R_KF, P0, T_v, r)
 
     ssec = _section(raw, "safety", {"box_min", "box_max", "max_tilt", "state_timeout_periods",
-                                    "max_nonconverged"})
+                                    "max_nonconverged", "state_limits"})
     from .validate import as_array
 
     box_min = as_array(ssec.get("box_min", [-2.0, -2.0, -1.0]), "safety.box_min", (3,))
@@ -278,7 +311,18 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     max_tilt = positive(ssec.get("max_tilt", 0.6), "safety.max_tilt")
     timeout = positive(ssec.get("state_timeout_periods", 3), "safety.state_timeout_periods", integer=True)
     max_nc = positive(ssec.get("max_nonconverged", 50), "safety.max_nonconverged", integer=True)
-    safety = SafetyConfig(box_min, box_max, max_tilt, timeout, max_nc)
+    limits = default_state_limits(model.state_names, box_min, box_max)
+    given = ssec.get("state_limits", {})
+    if given is None:
+        given = {}
+    if not isinstance(given, Mapping):
+        raise ConfigError(f"safety.state_limits: expected a mapping of state names to limits, got {brief(given)}")
+    for key, lim in given.items():
+        if not isinstance(key, str) or key not in limits:
+            raise ConfigError(f"safety.state_limits: {brief(key)} is not one of {', '.join(model.state_names)}")
+        limits[key] = positive(lim, f"safety.state_limits.{key}")
+    safety = SafetyConfig(box_min, box_max, max_tilt, timeout, max_nc,
+                          np.array([limits[k] for k in model.state_names]))
 
     traj = raw.get("trajectory")
     if traj is None:
@@ -301,8 +345,8 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
         sim = _linear_plant_section(sim, model)
 
     seed = raw.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigError(f"seed: expected a non-negative integer, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"seed: expected an integer from 0 to {MAX_SEED}, got {brief(seed)}")
 
     resolved = {
         "name": str(raw.get("name", Path(source).stem)),
@@ -318,7 +362,8 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
         "learning": {"Q_KF": Q_KF.tolist(), "R_KF": R_KF.tolist(), "P0": P0.tolist(), "T_v": T_v, "r": r},
         "simulation": dict(sim),
         "safety": {"box_min": box_min.tolist(), "box_max": box_max.tolist(), "max_tilt": max_tilt,
-                   "state_timeout_periods": timeout, "max_nonconverged": max_nc},
+                   "state_timeout_periods": timeout, "max_nonconverged": max_nc,
+                   "state_limits": limits},
         "seed": seed,
     }
     return ExperimentConfig(model, b, controller, generation, learning, safety, traj, dict(sim),

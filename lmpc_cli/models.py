@@ -80,6 +80,38 @@ class LinearModel:
         return h.hexdigest()[:16]
 
 
+#: largest magnitude of an entry of A (1/s), B and G (state units per input unit per s): beyond it
+#: the Laguerre dynamics (10) and the discretization overflow or lose all precision
+MAX_MATRIX_ENTRY = 1e9
+#: largest magnitude of the input box and the hover input, input units
+MAX_INPUT = 1e12
+
+
+def _bounded(arr: np.ndarray, where: str, limit: float) -> np.ndarray:
+    """``arr`` if every entry is at most ``limit`` in magnitude, else a ConfigError naming ``where``."""
+    if arr.size and float(np.max(np.abs(arr))) > limit:
+        i = np.unravel_index(int(np.argmax(np.abs(arr))), arr.shape)
+        at = ", ".join(str(int(k)) for k in i)
+        raise ConfigError(f"{where}: entry [{at}] = {arr[i]:.3g} is beyond {limit:g} in magnitude; "
+                          "rescale the model's units")
+    return arr
+
+
+def check_laguerre(model: "LinearModel", lam: float, where: str = "model.A") -> None:
+    """Refuse a model whose A has an eigenvalue at -lambda (1/s): A_x = A kron I_s - I_n kron
+    M_lambda^T of (10) has the eigenvalues eig(A) + lambda, so it would be singular (no plan,
+    no online problem). ConfigError naming ``where`` and the eigenvalue."""
+    try:
+        eig = np.linalg.eigvals(model.A)
+    except np.linalg.LinAlgError:
+        raise ConfigError(f"{where}: its eigenvalues cannot be computed (numerically unusable matrix)") from None
+    gap = np.abs(eig + lam)
+    i = int(np.argmin(gap))
+    if gap[i] <= 1e-9 * max(float(lam), float(np.max(np.abs(eig)))):
+        raise ConfigError(f"{where}: has the eigenvalue {eig[i]:.6g} at -basis.lambda = {-lam:g}; the Laguerre "
+                          "dynamics (10) are then singular: choose another basis.lambda")
+
+
 def make_model(
     A: Any,
     B: Any,
@@ -106,10 +138,14 @@ def make_model(
     if m < 1:
         raise ConfigError(f"{where}.B: needs at least one input column")
     G = np.eye(n) if G is None else as_array(G, f"{where}.G", (n, None))
+    for key, arr in (("A", A), ("B", B), ("G", G)):
+        _bounded(arr, f"{where}.{key}", MAX_MATRIX_ENTRY)
     if G.shape[1] < 1:
         raise ConfigError(f"{where}.G: needs at least one disturbance column")
     u_min = as_array(u_min, f"{where}.u_min", (m,))
     u_max = as_array(u_max, f"{where}.u_max", (m,))
+    _bounded(u_min, f"{where}.u_min", MAX_INPUT)
+    _bounded(u_max, f"{where}.u_max", MAX_INPUT)
     bad = np.flatnonzero(u_min >= u_max)
     if bad.size:
         i = int(bad[0])
@@ -122,6 +158,7 @@ def make_model(
             f"[{u_min[i]:g}, {u_max[i]:g}] must contain 0"
         )
     u_hover = np.zeros(m) if u_hover is None else as_array(u_hover, f"{where}.u_hover", (m,))
+    _bounded(u_hover, f"{where}.u_hover", MAX_INPUT)
     state_names = _names(state_names, n, "x", f"{where}.state_names")
     input_names = _names(input_names, m, "u", f"{where}.input_names")
     state_units = _names(state_units, n, None, f"{where}.state_units")

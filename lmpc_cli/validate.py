@@ -26,10 +26,14 @@ def as_array(value: Any, name: str, shape: Sequence[int | None] | None = None) -
     shape : sequence of int or None, optional
         Expected shape; ``None`` entries match any length.
     """
+    bad = _non_number(value)
+    if bad is not None:
+        raise ConfigError(f"{name}: expected a numeric array, got {bad}")
     try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name}: expected a numeric array, got {_describe(value)}") from None
+        with np.errstate(all="ignore"):
+            arr = np.array(value, dtype=float)
+    except (TypeError, ValueError, OverflowError, RecursionError):
+        raise ConfigError(f"{name}: expected a numeric array (rows of equal length), got {_describe(value)}") from None
     if shape is not None:
         expected = tuple(shape)
         ok = arr.ndim == len(expected) and all(
@@ -43,9 +47,36 @@ def as_array(value: Any, name: str, shape: Sequence[int | None] | None = None) -
     return arr
 
 
+#: deepest nesting of lists an array may have (a matrix: 2)
+MAX_ARRAY_DEPTH = 8
+
+
+def _non_number(value: Any) -> str | None:
+    """What makes ``value`` not an array of real numbers (None if nothing does): a string,
+    boolean, None, mapping or other object anywhere in it, nesting deeper than
+    :data:`MAX_ARRAY_DEPTH`, an array of strings, booleans, objects or a compound type.
+    Walked without recursion, so a deep structure costs no stack."""
+    stack = [(value, 0)]
+    while stack:
+        v, depth = stack.pop()
+        if isinstance(v, np.ndarray):
+            if v.dtype.kind not in "iuf" or v.dtype.fields is not None:
+                return f"an array of {v.dtype} values"
+            continue
+        if isinstance(v, (list, tuple)):
+            if depth >= MAX_ARRAY_DEPTH:
+                return f"lists nested more than {MAX_ARRAY_DEPTH} deep"
+            stack.extend((x, depth + 1) for x in v)
+            continue
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            return f"{_describe(v)} (not a number)"
+    return None
+
+
 def positive(value: Any, name: str, integer: bool = False) -> float | int:
-    """Check a strictly positive finite scalar (an int if ``integer``)."""
-    if isinstance(value, bool) or value is None:
+    """Check a strictly positive finite scalar (an int if ``integer``); a string, a boolean
+    or None is not a number (YAML ``"5"`` is refused, ``5`` accepted)."""
+    if isinstance(value, (bool, str, bytes, np.bool_)) or value is None:
         raise ConfigError(f"{name}: expected a positive number, got {_describe(value)}")
     if integer:
         if isinstance(value, float) and value.is_integer():
@@ -57,7 +88,7 @@ def positive(value: Any, name: str, integer: bool = False) -> float | int:
         return int(value)
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ConfigError(f"{name}: expected a positive number, got {_describe(value)}") from None
     if not np.isfinite(v) or v <= 0:
         raise ConfigError(f"{name}: must be positive and finite, got {value}")
@@ -65,12 +96,12 @@ def positive(value: Any, name: str, integer: bool = False) -> float | int:
 
 
 def nonnegative(value: Any, name: str) -> float:
-    """Check a finite scalar >= 0."""
-    if isinstance(value, bool) or value is None:
+    """Check a finite scalar >= 0 (a string, a boolean or None is not a number)."""
+    if isinstance(value, (bool, str, bytes, np.bool_)) or value is None:
         raise ConfigError(f"{name}: expected a number >= 0, got {_describe(value)}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ConfigError(f"{name}: expected a number >= 0, got {_describe(value)}") from None
     if not np.isfinite(v) or v < 0:
         raise ConfigError(f"{name}: must be >= 0 and finite, got {value}")
