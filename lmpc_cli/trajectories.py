@@ -22,7 +22,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, LmpcError
 
 #: sample period of the built-in shapes; the generation integrals are exact
 #: for the piecewise-linear interpolant, whose error is O(dt^2 |x''|) (~1e-8 m here)
@@ -72,9 +72,36 @@ _SHAPE_KEYS = {
 _COMMON_KEYS = {"kind", "lead_in", "lead_out", "specify_z", "specify_yaw"}
 
 
+#: most samples a desired trajectory may have (built-in shapes with their leads, at DT_FINE:
+#: 3 h; a trajectory file is bounded by its readers). Above, a ConfigError, not an allocation.
+MAX_SAMPLES = 10_000_000
+
+
 def desired_from_mapping(cfg: Mapping[str, Any], state_names: tuple[str, ...],
-                         base_dir: Path | None = None, where: str = "trajectory") -> Desired:
-    """Build the desired trajectory named by a config's ``trajectory`` section."""
+                         base_dir: Path | None = None, where: str = "trajectory",
+                         source: str | None = None) -> Desired:
+    """Build the desired trajectory named by a config's ``trajectory`` section.
+
+    ``source`` (the config file) prefixes every error message, a trajectory file's too.
+    """
+    if source is None:
+        return _desired(cfg, state_names, base_dir, where)
+    try:
+        return _desired(cfg, state_names, base_dir, where)
+    except LmpcError as exc:  # a trajectory file's refusals (ArtifactError) too
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(str(source)) else f"{source}: {msg}") from None
+
+
+def _flag(value: Any, where: str) -> bool:
+    """A YAML boolean (true/false); ``"no"``, 0 or 1 are refused, not read as truthy."""
+    if not isinstance(value, bool):
+        raise ConfigError(f"{where}: expected true or false, got {value!r}")
+    return value
+
+
+def _desired(cfg: Mapping[str, Any], state_names: tuple[str, ...], base_dir: Path | None,
+             where: str) -> Desired:
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{where}: expected a mapping")
     kind = cfg.get("kind")
@@ -85,9 +112,15 @@ def desired_from_mapping(cfg: Mapping[str, Any], state_names: tuple[str, ...],
         raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r} for kind {kind!r}")
     lead_in = _nonneg(cfg.get("lead_in", 0.0), f"{where}.lead_in")
     lead_out = _nonneg(cfg.get("lead_out", 0.0), f"{where}.lead_out")
+    specify_z = _flag(cfg.get("specify_z", True), f"{where}.specify_z")
+    specify_yaw = _flag(cfg.get("specify_yaw", True), f"{where}.specify_yaw")
+    for key, lead in (("lead_in", lead_in), ("lead_out", lead_out)):
+        _check_samples(lead, f"{where}.{key}")
     if kind == "file":
         if "path" not in cfg:
             raise ConfigError(f"{where}: missing key 'path'")
+        if not isinstance(cfg["path"], str) or not cfg["path"]:
+            raise ConfigError(f"{where}.path: expected a file name, got {cfg['path']!r}")
         path = Path(cfg["path"])
         if base_dir is not None and not path.is_absolute():
             path = base_dir / path
@@ -102,11 +135,19 @@ def desired_from_mapping(cfg: Mapping[str, Any], state_names: tuple[str, ...],
         names = list(state_names)
         for col, name in enumerate(("x", "y")):
             x[:, names.index(name)] = pos[:, col]
-        if cfg.get("specify_z", True):
+        if specify_z:
             x[:, names.index("z")] = pos[:, 2]
-        if cfg.get("specify_yaw", True):
+        if specify_yaw:
             x[:, names.index("yaw")] = 0.0
+    _check_samples(float(t[-1] - t[0]) + lead_in + lead_out, where)
     return with_leads(t, x, lead_in, lead_out)
+
+
+def _check_samples(duration: float, where: str) -> None:
+    """Refuse a duration (s) that needs more than :data:`MAX_SAMPLES` samples at DT_FINE."""
+    if duration / DT_FINE > MAX_SAMPLES:
+        raise ConfigError(f"{where}: {duration:g} s of trajectory is more than the {MAX_SAMPLES} samples of "
+                          f"{DT_FINE * 1e3:g} ms a desired trajectory may have ({MAX_SAMPLES * DT_FINE:g} s)")
 
 
 def with_leads(t: np.ndarray, x: np.ndarray, lead_in: float, lead_out: float) -> Desired:
@@ -136,7 +177,7 @@ def _shape(kind: str, cfg: Mapping[str, Any], where: str) -> tuple[np.ndarray, n
         direction = cfg.get("direction", "ccw")
         if direction not in ("ccw", "cw"):
             raise ConfigError(f"{where}.direction: expected 'ccw' or 'cw', got {direction!r}")
-        t = _grid(period * revs)
+        t = _grid(period * revs, f"{where}.revolutions")
         r, w = d / 2.0, 2.0 * np.pi / period
         sign = 1.0 if direction == "ccw" else -1.0
         # centre at (0, sign r): leaves the origin along +x, counter-clockwise for ccw
@@ -144,7 +185,7 @@ def _shape(kind: str, cfg: Mapping[str, Any], where: str) -> tuple[np.ndarray, n
     elif kind == "figure8":
         a = _pos(cfg.get("size", 0.2), f"{where}.size")
         period = _pos(cfg.get("period", 8.0), f"{where}.period")
-        t = _grid(period)
+        t = _grid(period, f"{where}.period")
         w = 2.0 * np.pi / period
         pos = np.stack([0.5 * a * np.sin(w * t), 0.25 * a * np.sin(2 * w * t), 0.0 * t], axis=1)
     elif kind == "pulse":
@@ -153,13 +194,13 @@ def _shape(kind: str, cfg: Mapping[str, Any], where: str) -> tuple[np.ndarray, n
         axis = cfg.get("axis", "x")
         if axis not in ("x", "y", "z"):
             raise ConfigError(f"{where}.axis: expected 'x', 'y' or 'z', got {axis!r}")
-        t = _grid(dur)
+        t = _grid(dur, f"{where}.duration")
         pos = np.zeros((t.size, 3))
         pos[:, "xyz".index(axis)] = 0.5 * amp * (1.0 - np.cos(2.0 * np.pi * t / dur))
     else:  # step
         hold = _pos(cfg.get("hold", 2.0), f"{where}.hold")
         step = np.array([_num(cfg.get(k, 0.0), f"{where}.{k}") for k in ("dx", "dy", "dz")])
-        t = _grid(hold)
+        t = _grid(hold, f"{where}.hold")
         pos = np.repeat(step[None, :], t.size, axis=0)
         pos[0] = 0.0  # at the origin at t = 0, at the new position one DT_FINE later
     return t, pos
@@ -177,29 +218,27 @@ def load_samples(path: Path, state_names: tuple[str, ...]) -> tuple[np.ndarray, 
         raise ConfigError(f"{path}: trajectory file not found")
     names = list(state_names)
     if path.suffix.lower() in (".h5", ".hdf5"):
-        import h5py
+        from . import artifacts as art
 
-        try:
-            with h5py.File(path, "r") as f:
-                if "t" not in f:
-                    raise ConfigError(f"{path}: no dataset 't'")
-                t = np.asarray(f["t"][()], dtype=float)
-                if "x" in f:
-                    x = np.asarray(f["x"][()], dtype=float)
-                    if x.shape != (t.size, len(names)):
-                        raise ConfigError(f"{path}: expected x of shape ({t.size}, {len(names)}), got {x.shape}")
-                else:
-                    x = np.full((t.size, len(names)), np.nan)
-                    found = [k for k in f if k in names]
-                    if not found:
-                        raise ConfigError(f"{path}: no dataset named after a state ({', '.join(names)})")
-                    for k in found:
-                        x[:, names.index(k)] = np.asarray(f[k][()], dtype=float)
-        except OSError as exc:
-            raise ConfigError(f"{path}: not a readable HDF5 file ({exc})") from None
+        # the artifact readers' refusals: no link, external storage, virtual dataset, filter
+        # plugin; numbers only; sizes bounded before any data is read
+        with art.open_hdf5(path) as f:
+            members = art.dataset_names(f, path)
+            if "t" not in members:
+                raise ConfigError(f"{path}: no dataset 't'")
+            t = art.read_dataset(f, "t", path, (None,))
+            if "x" in members:
+                x = art.read_dataset(f, "x", path, (t.size, len(names)))
+            else:
+                x = np.full((t.size, len(names)), np.nan)
+                found = [k for k in members if k in names]
+                if not found:
+                    raise ConfigError(f"{path}: no dataset named after a state ({', '.join(names)})")
+                for k in found:
+                    x[:, names.index(k)] = art.read_dataset(f, k, path, (t.size,))
     else:
         try:
-            with open(path, newline="") as fh:
+            with open(path, newline="", encoding="utf-8-sig") as fh:  # a BOM is not part of the header
                 header = fh.readline().strip()
                 cols = [c.strip() for c in header.split(",")]
                 data = np.loadtxt(fh, delimiter=",", ndmin=2)
@@ -207,6 +246,9 @@ def load_samples(path: Path, state_names: tuple[str, ...]) -> tuple[np.ndarray, 
             raise ConfigError(f"{path}: malformed CSV ({str(exc).splitlines()[0]})") from None
         if "t" not in cols:
             raise ConfigError(f"{path}: header has no column 't'")
+        dup = sorted({c for c in cols if cols.count(c) > 1})
+        if dup:
+            raise ConfigError(f"{path}: header names column {dup[0]!r} more than once")
         if data.shape[1] != len(cols):
             raise ConfigError(f"{path}: header has {len(cols)} columns, rows have {data.shape[1]}")
         unknown = [c for c in cols if c != "t" and c not in names]
@@ -234,17 +276,20 @@ def load_samples(path: Path, state_names: tuple[str, ...]) -> tuple[np.ndarray, 
     return t, x
 
 
-def _grid(duration: float) -> np.ndarray:
+def _grid(duration: float, where: str = "trajectory") -> np.ndarray:
+    """Samples every DT_FINE over [0, duration] (s); at most :data:`MAX_SAMPLES`."""
+    _check_samples(duration, where)
     k = max(int(round(duration / DT_FINE)), 2)
     return np.linspace(0.0, duration, k + 1)
 
 
 def _num(value: Any, where: str) -> float:
-    if isinstance(value, bool):
+    """A finite real number; strings (YAML ``"1e7"``), booleans and None are refused."""
+    if isinstance(value, (bool, str, bytes)) or value is None:
         raise ConfigError(f"{where}: expected a number, got {value!r}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ConfigError(f"{where}: expected a number, got {value!r}") from None
     if not np.isfinite(v):
         raise ConfigError(f"{where}: must be finite, got {value!r}")
