@@ -37,7 +37,7 @@ import numpy as np
 from h5py import h5d, h5l, h5z
 
 from . import __version__
-from .errors import ArtifactError, LmpcError
+from .errors import ArtifactError, LmpcError, RunTimeFailure
 from .models import LinearModel, make_model
 from .safe_yaml import brief
 
@@ -162,9 +162,11 @@ def atomic_h5(path: str | Path, schema: str, config_yaml: str,
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError):  # disk full, quota, I/O error: name the file being written
+            raise _write_failure(path, exc) from None
         raise
 
 
@@ -181,10 +183,18 @@ def write_text_atomic(path: str | Path, text: str, inputs: Iterable[str | Path |
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise _write_failure(path, exc) from None
         raise
+
+
+def _write_failure(path: Path, exc: OSError) -> RunTimeFailure:
+    """A failure to write ``path`` (disk full, quota, I/O error) as one line naming it (exit code 1)."""
+    why = exc.strerror or brief(" ".join(str(exc).split()), 160)
+    return RunTimeFailure(f"{path}: could not be written ({why}); nothing was written under this name")
 
 
 def _ds(group: h5py.Group, name: str, data: Any, unit: str | None = None, **attrs: Any) -> h5py.Dataset:

@@ -63,7 +63,8 @@ def _run(fn: Callable[[], object]) -> object:
     except OSError as exc:
         if _state["debug"]:
             raise
-        typer.echo(f"error: {exc.filename or ''}: {exc.strerror or exc}", err=True)
+        where = f"{exc.filename}: " if exc.filename else ""
+        typer.echo(f"error: {where}{exc.strerror or exc}", err=True)
         raise typer.Exit(2)
     except Exception as exc:  # a bug of ours: still one line, the traceback with --debug
         if _state["debug"]:
@@ -131,8 +132,9 @@ def fly(
                                                  "'dmpc' (discrete finite-horizon MPC, cvxpy/OSQP), 'dmpc-osqp' (OSQP directly) "
                                                  "and 'lqr' (clipped LQR).")] = "pmpc",
     solver: Annotated[Optional[str], typer.Option(help="'gfdg', 'cvxpy' or 'daqp' (default: config).")] = None,
-    seed: Annotated[Optional[int], typer.Option(min=0, help="Seed of the noise (default: 1000 seed + trial).")] = None,
-    trial: Annotated[int, typer.Option(min=1, help="Trial number recorded in the log.")] = 1,
+    seed: Annotated[Optional[int], typer.Option(min=0, max=2**63 - 1, help="Seed of the noise (default: "
+                                                                          "1000 seed + trial).")] = None,
+    trial: Annotated[int, typer.Option(min=1, max=2**63 - 1, help="Trial number recorded in the log.")] = 1,
     config: Annotated[Optional[Path], typer.Option(
         help="Config for the simulator and controller (default: the one embedded in the plan).")] = None,
     ideal: Annotated[bool, typer.Option(help="No repeatable disturbance and no noise.")] = False,
@@ -143,6 +145,9 @@ def fly(
     hold: Annotated[Optional[str], typer.Option(
         help="Fault injection T0:N: the controller stalls at T0 (s) for N periods and the command in "
              "force stays applied; recorded in the log.")] = None,
+    aborted_out: Annotated[Optional[Path], typer.Option(
+        help="Write the log of an aborted flight here instead of to -o, and remove -o: -o then only "
+             "ever holds a completed flight (make trials: flight.aborted.h5).")] = None,
     quiet: Quiet = False,
 ) -> None:
     """Track a plan in closed loop with the parametrized MPC (Section IV, eqs. 25-28, 41)."""
@@ -151,13 +156,15 @@ def fly(
     bar = _Bar("fly", quiet)
     fl = _run(lambda: run_fly(plan, out, plant=plant, controller=controller, solver=solver, seed=seed,
                               trial=trial, config=config, ideal=ideal, progress=bar,
-                              rt_priority=rt_priority, handshake_timeout_s=handshake_timeout, hold=hold))
+                              rt_priority=rt_priority, handshake_timeout_s=handshake_timeout, hold=hold,
+                              aborted_out=aborted_out))
     bar.close()
     import numpy as np
 
     from .fly import tracking_errors
 
-    msg = f"wrote {out}: {fl.status}, {fl.t.size} steps"
+    written = aborted_out if fl.status != "completed" and aborted_out is not None else out
+    msg = f"wrote {written}: {fl.status}, {fl.t.size} steps"
     if fl.t.size:
         if {"x", "y"} <= set(fl.model.state_names):
             msg += f", RMS xy error vs plan {1e3 * tracking_errors(fl)['rms_ref_m']:.2f} mm"

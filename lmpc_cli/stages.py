@@ -7,8 +7,10 @@ and reports. Stages meet only through the HDF5 artifacts of
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Callable
 
@@ -17,7 +19,7 @@ import yaml
 
 from . import artifacts as art
 from .config import ExperimentConfig, load_config, load_config_text
-from .errors import ArtifactError, ConfigError
+from .errors import ArtifactError, ConfigError, LmpcError
 
 Progress = Callable[[int, int], None] | None
 
@@ -50,9 +52,16 @@ def run_generate(config: str | Path, out: str | Path, disturbance: str | Path | 
     if learned is not None:
         K_plan = _plan_length(cfg)
         key = trajectory_key(cfg, K_plan)
-        if learned.trajectory_key and learned.trajectory_key != key:
+        if not learned.trajectory_key:
+            raise ArtifactError(f"{disturbance}: has no attribute 'trajectory_key', so it cannot be matched to "
+                                f"the trajectory {config} describes; learn it again with this lmpc")
+        if learned.trajectory_key != key:
             raise ArtifactError(f"{disturbance}: learned on another trajectory than {config} describes")
-    plan = generate(cfg, learned=learned, progress=progress)
+    try:
+        plan = generate(cfg, learned=learned, progress=progress)
+    except LmpcError as exc:  # the trajectory's errors (a shape's key, a trajectory file) name the config
+        msg = str(exc)
+        raise type(exc)(msg if msg.startswith(cfg.source) else f"{cfg.source}: {msg}") from None
     art.write_plan(out, plan, inputs=(config, disturbance))
     return plan
 
@@ -62,7 +71,7 @@ def _plan_length(cfg: ExperimentConfig) -> int:
 
     from .trajectories import desired_from_mapping
 
-    d = desired_from_mapping(cfg.trajectory, cfg.model.state_names, base_dir=cfg.base_dir)
+    d = desired_from_mapping(cfg.trajectory, cfg.model.state_names, base_dir=cfg.base_dir, source=cfg.source)
     N = max(int(math.ceil(d.duration / cfg.generation.T - 1e-9)), 1)
     return N * int(round(cfg.generation.T / cfg.controller.Ts))
 
@@ -70,19 +79,97 @@ def _plan_length(cfg: ExperimentConfig) -> int:
 # ----------------------------------------------------------------------------- fly
 
 
+#: largest seed and trial number a flight log records (an HDF5 int64 attribute)
+MAX_SEED = 2**63 - 1
+
+
+def check_count(value, name: str, low: int, high: int = MAX_SEED) -> int:
+    """An integer option (``--seed``, ``--trial``) in [low, high], else a ConfigError naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= int(value) <= high:
+        raise ConfigError(f"{name}: expected an integer from {low} to {high}, got {value!r}")
+    return int(value)
+
+
+def aborted_path(out: str | Path) -> Path:
+    """Where ``make trials`` keeps an aborted flight: ``flight.aborted.h5`` beside ``flight.h5``."""
+    out = Path(out)
+    return out.with_name(out.stem + ".aborted" + (out.suffix or ".h5"))
+
+
+#: relative tolerance of the plan checks before a flight (valid plans: about 1e-13)
+PLAN_TOL = 1e-8
+
+
+def check_plan(plan: art.Plan, path: str | Path) -> None:
+    """Refuse a plan that is not what docs/ARTIFACTS.md says a plan is (ArtifactError naming the field).
+
+    Checked: T a whole multiple of Ts; K = N T / Ts samples; plan/t = k Ts; desired/t of K samples;
+    the dynamics (40), A_x eta_x + B_u eta_u + G_v eta_v = 0 for every interval, to
+    :data:`PLAN_TOL` of the size of its terms; plan/x and plan/u the coefficients sampled at
+    plan/t (x(t) = (I_n kron tau(t - jT))^T eta_x[j] + x_b[j]), to :data:`PLAN_TOL` of their size.
+    An edited basis (s, lambda), edited coefficients or samples fail one of these.
+    """
+    from .generate import sample_plan
+    from .problem import dynamics_matrices
+
+    ratio = plan.T / plan.Ts
+    steps = int(round(ratio))
+    if steps < 1 or abs(ratio - steps) > 1e-9 * ratio:
+        raise ArtifactError(f"{path}: attribute 'T' of /plan ({plan.T:g} s) is not a whole multiple of "
+                            f"'Ts' ({plan.Ts:g} s)")
+    K = plan.t.size
+    if K != plan.N * steps:
+        raise ArtifactError(f"{path}: plan/t has {K} samples, expected N T / Ts = {plan.N} x {steps} = "
+                            f"{plan.N * steps}")
+    grid = np.arange(K) * plan.Ts
+    if np.max(np.abs(plan.t - grid)) > 1e-9 * max(1.0, grid[-1]):
+        raise ArtifactError(f"{path}: plan/t is not the grid k Ts (Ts = {plan.Ts:g} s)")
+    if plan.desired_t.size != K:
+        raise ArtifactError(f"{path}: desired/t has {plan.desired_t.size} samples, plan/t {K}")
+    with np.errstate(all="ignore"):
+        A_x, B_u, G_v = dynamics_matrices(plan.model, plan.s, plan.lam)
+        terms = (plan.eta_x @ A_x.T, plan.eta_u @ B_u.T, plan.eta_v @ G_v.T)
+        scale = max(max(float(np.max(np.abs(a))) for a in terms), 1e-300)
+        dyn = float(np.max(np.abs(terms[0] + terms[1] + terms[2]))) / scale
+        if not dyn <= PLAN_TOL:
+            raise ArtifactError(f"{path}: plan/eta_x, eta_u, eta_v violate the dynamics (40) "
+                                f"(relative residual {dyn:.2g}; basis s = {plan.s}, lambda = {plan.lam:g})")
+        xs, us = sample_plan(plan.eta_x, plan.eta_u, plan.x_b, plan.T, plan.t, plan.s, plan.lam)
+        for name, got, want in (("plan/x", plan.x, xs), ("plan/u", plan.u, us)):
+            size = max(float(np.max(np.abs(want))), float(np.max(np.abs(got))), 1.0)
+            err = float(np.max(np.abs(got - want))) / size
+            if not err <= PLAN_TOL:
+                raise ArtifactError(f"{path}: {name} is not the plan's coefficients sampled at plan/t "
+                                    f"(relative difference {err:.2g})")
+
+
 def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controller: str = "pmpc",
             solver: str | None = None, seed: int | None = None, trial: int = 1,
             config: str | Path | None = None, ideal: bool = False, progress: Progress = None,
             rt_priority: int | None = None, handshake_timeout_s: float = 3.0,
-            hold: str | None = None) -> art.Flight:
-    """``lmpc fly``: Section IV in closed loop; writes the flight log even when aborted."""
+            hold: str | None = None, aborted_out: str | Path | None = None) -> art.Flight:
+    """``lmpc fly``: Section IV in closed loop; writes the flight log even when aborted.
+
+    Bad input (options, plan, config, an unusable output path) is refused before the
+    vehicle is armed. With ``aborted_out``, an aborted flight's log is written there
+    instead of to ``out``, and a file at ``out`` is removed: ``out`` then only ever holds
+    a completed flight of this plan (``make trials`` relies on that).
+    """
     from .fly import FlyOptions, fly, parse_hold
 
     hold_opt = parse_hold(hold) if hold is not None else None
     if hold_opt is not None and plant.startswith("udp://"):
         raise ConfigError("--hold: fault injection is for the in-process plants (sim, linear), not udp://")
+    trial = check_count(trial, "--trial", 1)
+    if seed is not None:
+        seed = check_count(seed, "--seed", 0)
     art.check_output(out, inputs=(plan_path, config))  # before the vehicle is armed
+    if aborted_out is not None:
+        if Path(os.path.realpath(aborted_out)) == Path(os.path.realpath(out)):
+            raise ConfigError(f"--aborted-out: {aborted_out} is the output -o itself; give another path")
+        art.check_output(aborted_out, inputs=(plan_path, config, out))
     plan = art.read_plan(plan_path)
+    check_plan(plan, plan_path)
     if config is not None:
         cfg = load_config(config)
         if cfg.model.fingerprint() != plan.model.fingerprint():
@@ -95,7 +182,7 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
     if not np.isclose(cfg.controller.Ts, plan.Ts):
         raise ArtifactError(f"{plan_path}: plan made for Ts={plan.Ts:g}, the configuration has "
                             f"Ts={cfg.controller.Ts:g}")
-    seed = cfg.seed * 1000 + trial if seed is None else seed
+    seed = check_count(cfg.seed * 1000 + trial, "--seed (1000 seed + trial)", 0) if seed is None else seed
     opts = FlyOptions(plant=plant, controller=controller, solver=solver, seed=seed, trial=trial, ideal=ideal,
                       hold=hold_opt)
     sha = art.sha256(plan_path)
@@ -106,7 +193,12 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
                          handshake_timeout_s=handshake_timeout_s)
     else:
         flight = fly(plan, sha, cfg, opts, progress=progress)
-    art.write_flight(out, flight, plan.model, inputs=(plan_path, config))
+    if flight.status != "completed" and aborted_out is not None:
+        art.write_flight(aborted_out, flight, plan.model, inputs=(plan_path, config))
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(out)  # a log of an earlier flight: never taken for this one
+    else:
+        art.write_flight(out, flight, plan.model, inputs=(plan_path, config))
     return flight
 
 
@@ -137,7 +229,10 @@ def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None
         if pr.v_mean.shape[0] != K:
             raise ArtifactError(f"{prior}: prior covers {pr.v_mean.shape[0]} samples, the flight {K}: "
                                 "another trajectory length")
-        if pr.trajectory_key and pr.trajectory_key != key:
+        if not pr.trajectory_key:
+            raise ArtifactError(f"{prior}: has no attribute 'trajectory_key', so it cannot be matched to the "
+                                f"trajectory of {flight_path}; learn it again with this lmpc")
+        if pr.trajectory_key != key:
             raise ArtifactError(f"{prior}: prior was learned on another trajectory than {flight_path}")
         if pr.flight_sha256 == flight_sha:
             raise ArtifactError(f"{prior}: already contains {flight_path}; learning it twice would "
@@ -184,13 +279,22 @@ def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
     trials = trial_dirs(run_dir)
     if not trials:
         raise ConfigError(f"{run_dir}: no trial_K folders with flights")
-    rows = []
+    rows, missing = [], []
     for k, d in trials:
         fpath = d / "flight.h5"
         ppath = d / "plan.h5"
         if not fpath.exists():
+            why = "flight aborted (flight.aborted.h5)" if aborted_path(fpath).exists() else "not flown yet"
+            missing.append({"trial": k, "reason": why})
             continue
         fl = art.read_flight(fpath)
+        if not ppath.exists():
+            missing.append({"trial": k, "reason": "flight.h5 without its plan.h5"})
+            continue
+        if fl.plan_sha256 != art.sha256(ppath):
+            missing.append({"trial": k, "reason": "flight.h5 is of another plan than plan.h5 (plan regenerated, "
+                                                  "not flown yet)"})
+            continue
         plan = art.read_plan(ppath)
         err = tracking_errors(fl, plan)
         rows.append({
@@ -204,13 +308,28 @@ def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
             "plan_fit_rms_xy_mm": 1e3 * float(plan.stats.get("rms_xy_task_m", np.nan)),
         })
     if not rows:
-        raise ConfigError(f"{run_dir}: no flight.h5 in any trial folder")
+        raise ConfigError(f"{run_dir}: no completed trial with its plan in any trial folder"
+                          + (f" ({missing[0]['reason']} in trial_{missing[0]['trial']})" if missing else ""))
     summary = {"run": str(run_dir), "trials": rows}
+    if missing:
+        summary["incomplete"] = missing
     if len(rows) > 1:
         summary["ratio_last_to_first_rms"] = rows[-1]["rms_xy_mm"] / rows[0]["rms_xy_mm"]
     art.write_text_atomic(run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
     art.write_text_atomic(run_dir / "summary.md", summary_markdown(summary))
-    summary["figures"] = [str(p) for p in plot_report(run_dir, run_dir, pdf=pdf)]
+    if not missing:
+        summary["figures"] = [str(p) for p in plot_report(run_dir, run_dir, pdf=pdf)]
+        return summary
+    # a half-finished loop: draw the trials in the table only (links to them in a scratch folder)
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="lmpc_report_") as tmp:
+        for r in rows:
+            d = Path(tmp) / f"trial_{r['trial']}"
+            d.mkdir()
+            for name in ("plan.h5", "flight.h5"):
+                (d / name).symlink_to((run_dir / f"trial_{r['trial']}" / name).resolve())
+        summary["figures"] = [str(p) for p in plot_report(Path(tmp), run_dir, pdf=pdf)]
     return summary
 
 
@@ -226,6 +345,9 @@ def summary_markdown(summary: dict) -> str:
                      f"| {r['nonconverged']} | {r['status']} |")
     if "ratio_last_to_first_rms" in summary:
         lines += ["", f"RMS error of the last trial / first trial: {summary['ratio_last_to_first_rms']:.3f}"]
+    incomplete = summary.get("incomplete", [])
+    if incomplete:
+        lines += [""] + [f"trial {r['trial']}: not in the table: {r['reason']}" for r in incomplete]
     return "\n".join(lines) + "\n"
 
 
