@@ -190,9 +190,6 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     if opts.controller != "pmpc":
         solver = getattr(tracker, "solver_name", opts.controller)
     K, n, m, Ts = plan.t.size, model.n, model.m, plan.Ts
-    tracker.step(0, plan.x[0])  # warm-up: JIT compilation and caches, off the clock
-    if hasattr(tracker, "reset"):
-        tracker.reset()
     Ad, Bd, _ = discretize(model.A, model.B, model.G, Ts)  # the state predictor
     names = model.state_names
     pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
@@ -221,6 +218,9 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     stop = contextlib.ExitStack()
     caught = stop.enter_context(signals_as_flag())
     try:
+        tracker.step(0, plan.x[0])  # warm-up: JIT compilation and caches, off the clock
+        if hasattr(tracker, "reset"):
+            tracker.reset()
         gc.collect()  # before the handshake: a full collection can take longer than a period
         gc.freeze()
         old_sched = set_realtime_priority(rt_priority)
