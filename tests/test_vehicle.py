@@ -106,7 +106,7 @@ def test_bad_vehicle_file_content(tmp_path):
     with pytest.raises(ConfigError, match=r"vehicle \(v\.yaml\): unknown parameter 'wings'"):
         vehicle.params_from_mapping({"vehicle": "v.yaml"}, base_dir=tmp_path)
     (tmp_path / "w.yaml").write_text("mass: [3.0\n")
-    with pytest.raises(ConfigError, match=r"not valid YAML"):
+    with pytest.raises(ConfigError, match=r"model\.vehicle \(.*w\.yaml\): YAML syntax error at line 2"):
         vehicle.params_from_mapping({"vehicle": "w.yaml"}, base_dir=tmp_path)
 
 
