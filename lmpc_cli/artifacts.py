@@ -1,4 +1,4 @@
-"""The HDF5 contract between the stages (../shared/ARTIFACTS.md, schema version 1).
+"""The HDF5 contract between the stages (docs/ARTIFACTS.md, schema version 1).
 
 Three schemas: ``lmpc.plan`` (``lmpc generate``), ``lmpc.flight``
 (``lmpc fly``) and ``lmpc.learned`` (``lmpc learn``). Every file carries the
@@ -625,7 +625,7 @@ def _read_model(f: h5py.File, path: Path, ds: dict[str, h5py.Dataset] | None = N
 
 @dataclasses.dataclass(frozen=True)
 class Plan:
-    """The content of an ``lmpc.plan`` file (see ../shared/ARTIFACTS.md).
+    """The content of an ``lmpc.plan`` file (see docs/ARTIFACTS.md).
 
     eta_x (N, n s), eta_u (N, m s), eta_v (N, nv s), x_b (N, n): per interval;
     t (K,), x (K, n), u (K, m): the plan sampled every Ts;
@@ -741,7 +741,7 @@ def read_plan(path: str | Path) -> Plan:
 
 @dataclasses.dataclass
 class Flight:
-    """The content of an ``lmpc.flight`` file (see ../shared/ARTIFACTS.md)."""
+    """The content of an ``lmpc.flight`` file (see docs/ARTIFACTS.md)."""
 
     plan_sha256: str
     plant: str
@@ -850,7 +850,7 @@ def read_flight(path: str | Path) -> Flight:
 
 @dataclasses.dataclass(frozen=True)
 class Learned:
-    """The content of an ``lmpc.learned`` file (see ../shared/ARTIFACTS.md)."""
+    """The content of an ``lmpc.learned`` file (see docs/ARTIFACTS.md)."""
 
     trial: int
     T_v: float

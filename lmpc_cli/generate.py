@@ -20,7 +20,7 @@ solve, so all equalities hold to rounding error.
 
 With ``beta > 0`` the integrand of (13) is weighted by e^{-2 beta t}, which
 keeps the problem's form (Gramian and projections of the weighted basis; see
-../shared/notes/generation.md); ``beta = 0`` is the paper's fit.
+docs/generation.md); ``beta = 0`` is the paper's fit.
 
 Cost: every interval touches only the desired samples inside its window
 (found by bisection, :class:`_WindowLookup`), so generation time is linear in
@@ -326,7 +326,7 @@ def _diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H) -> str:
 
 def sample_plan(eta_x: np.ndarray, eta_u: np.ndarray, x_b: np.ndarray, T: float, t: np.ndarray,
                 s: int, lam: float) -> tuple[np.ndarray, np.ndarray]:
-    r"""Evaluate a plan at times ``t`` (the plan's meaning in ../shared/ARTIFACTS.md).
+    r"""Evaluate a plan at times ``t`` (the plan's meaning in docs/ARTIFACTS.md).
 
     .. math:: x(t) = (I_n\otimes\tau(t - jT))^T\eta_{x,j} + x_{b,j},\quad
               u(t) = (I_m\otimes\tau(t - jT))^T\eta_{u,j},\quad jT \le t < (j+1)T

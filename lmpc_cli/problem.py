@@ -19,7 +19,7 @@ input-major, ``w[j*s_c + i] = u_j(t_i) = tau(t_i)^T eta_u,j``, i.e.
 ``F = I_m kron T_c`` with ``T_c[i] = tau(t_i)^T``. The paper's eq. (9) stacks
 the same rows instant-major; the two differ by a permutation only.
 
-The "w-form" (../shared/notes/solver.md, section 2): when there are s
+The "w-form" (docs/solver.md, section 2): when there are s
 instants, ``w = F eta_u`` is an invertible change of variables; with the
 Gauss-Laguerre instants ``T_c^{-T} T_c^{-1} = diag(W_i)`` and, for diagonal R,
 the input cost ``eta_u^T (R kron I_s) eta_u = w^T (R kron diag(W)) w`` is

@@ -47,7 +47,7 @@ def test_circle_plan_meets_the_millimetre_fit(circle_plan):
 
 
 def test_paper_unweighted_fit_is_several_millimetres_off(tmp_path, circle_config):
-    """beta = 0 is the paper's fit (13); ../shared/notes/generation.md reports ~6 mm."""
+    """beta = 0 is the paper's fit (13); docs/generation.md reports ~6 mm."""
     plan = generate(load_config(write_config(tmp_path, circle_config, generation={"beta": 0.0})))
     _check_residuals(plan)
     assert 3e-3 < plan.stats["rms_xy_task_m"] < 10e-3
