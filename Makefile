@@ -107,16 +107,29 @@ clean-runs:
 # mutmut over the core modules ([tool.mutmut] in pyproject.toml), in a copy of the tree under
 # build/mutation, ONE worker (the machine is shared), numba hidden so that the numpy kernel runs
 # (numba cannot compile mutmut's trampolines). Prints the kill rate per module and overall.
+# Narrower runs (the copy's [tool.mutmut] is rewritten, pyproject.toml is not):
+#   MUTANTS='lmpc_cli.track.*'               only these mutant names (globs)
+#   MUTATE='lmpc_cli/track.py'               only these files (space-separated)
+#   MUTATION_TESTS='tests/test_a.py tests/test_b.py'   only these test files
 MUTATION_DIR ?= build/mutation
+MUTANTS ?=
+MUTATE ?=
+MUTATION_TESTS ?=
 mutants: $(STAMP)
 	@$(PY) -c 'import mutmut' 2>/dev/null || $(PY) -m pip install -q -e ".[mutation]"
 	@rm -rf $(MUTATION_DIR) && mkdir -p $(MUTATION_DIR)/tree $(MUTATION_DIR)/nonumba/numba
 	@git ls-files -co --exclude-standard | grep -v '^benchmarks/' | tar cf - -T - | tar xf - -C $(MUTATION_DIR)/tree
 	@echo 'raise ImportError("numba hidden for mutation testing")' > $(MUTATION_DIR)/nonumba/numba/__init__.py
+	@cd $(MUTATION_DIR)/tree && MUTATE='$(MUTATE)' MUTATION_TESTS='$(MUTATION_TESTS)' $(abspath $(PY)) -c 'import json, os, re; \
+	  t = open("pyproject.toml").read(); \
+	  m, s = os.environ["MUTATE"].split(), os.environ["MUTATION_TESTS"].split(); \
+	  t = re.sub(r"only_mutate = \[.*?\]\n", "only_mutate = " + json.dumps(m) + "\n", t, flags=re.S) if m else t; \
+	  t = re.sub(r"pytest_add_cli_args_test_selection = \[.*?\]\n", "pytest_add_cli_args_test_selection = " + json.dumps(s) + "\n", t, flags=re.S) if s else t; \
+	  open("pyproject.toml", "w").write(t)'
 	@echo "mutmut: one worker, log in $(MUTATION_DIR)/tree/mutmut.log"
 	@cd $(MUTATION_DIR)/tree && start=$$(date +%s) && \
 	  PYTHONPATH=$(abspath $(MUTATION_DIR))/nonumba $(abspath $(VENV))/bin/mutmut run --max-children 1 \
-	    > mutmut.log 2>&1; rc=$$?; \
+	    $(MUTANTS) > mutmut.log 2>&1; rc=$$?; \
 	  echo "mutmut run: exit $$rc, wall time $$(( $$(date +%s) - start )) s"; \
 	  $(abspath $(VENV))/bin/mutmut results --all true 2>/dev/null > results.txt; \
 	  $(abspath $(PY)) -c 'import re, collections; \

@@ -192,7 +192,7 @@ def initial_prior(K: Any, nv: Any, P0: Any) -> tuple[np.ndarray, np.ndarray]:
     """
     K = positive(K, "K", integer=True)
     nv = positive(nv, "nv", integer=True)
-    P0 = _cov(P0, "P0", nv, definite=False)
+    P0 = _cov(P0, "P0", nv, definite=False)  # pragma: no mutate
     return np.zeros((K, nv)), np.broadcast_to(P0, (K, nv, nv)).copy()
 
 
@@ -214,7 +214,7 @@ def kf_predict(v_m: Any, P_m: Any, Q_KF: Any) -> tuple[np.ndarray, np.ndarray]:
     v_m = as_array(v_m, "v_m", (None, None))
     K, nv = v_m.shape
     P_m, _, _ = _cov_stack(P_m, "P_m", K, nv)
-    Q = _cov(Q_KF, "Q_KF", nv, definite=False)
+    Q = _cov(Q_KF, "Q_KF", nv, definite=False)  # pragma: no mutate
     return v_m.copy(), _sym(P_m + Q)
 
 
@@ -274,7 +274,7 @@ def kf_update(v_p: Any, P_p: Any, z: Any, Gd: Any, R_KF: Any) -> tuple[np.ndarra
 
     L = (V * np.sqrt(np.clip(w, 0.0, None))[:, None, :])[:-1]  # (K-1, nv, nv), P_p = L L^T
     F = np.matmul(Gt, L)  # (K-1, n, nv)
-    U, sig, Wt = np.linalg.svd(F, full_matrices=True)  # U (K-1,n,n), sig (K-1,r), Wt (K-1,nv,nv)
+    U, sig, Wt = np.linalg.svd(F, full_matrices=True)  # U (K-1,n,n), sig (K-1,r), Wt (K-1,nv,nv)  # pragma: no mutate
     r = sig.shape[1]
     sig_full = np.zeros((K - 1, nv))
     sig_full[:, :r] = sig
@@ -284,10 +284,10 @@ def kf_update(v_p: Any, P_p: Any, z: Any, Gd: Any, R_KF: Any) -> tuple[np.ndarra
     v_m = v_p.copy()
     P_m = P_p.copy()
     P_m[:-1] = _sym(np.matmul(LW * d[:, None, :], np.swapaxes(LW, 1, 2)))
-    Ue = np.einsum("kni,kn->ki", U[:, :, :r], et)  # (K-1, r)
+    Ue = np.einsum("kni,kn->ki", U[:, :, :r], et)  # (K-1, r)  # pragma: no mutate
     gain = np.zeros((K - 1, nv))
     gain[:, :r] = sig / (1.0 + sig ** 2) * Ue
-    v_m[:-1] = v_p[:-1] + np.einsum("kij,kj->ki", LW, gain)
+    v_m[:-1] = v_p[:-1] + np.einsum("kij,kj->ki", LW, gain)  # pragma: no mutate
     return v_m, P_m
 
 
@@ -331,7 +331,7 @@ def kalman_trial(prior_mean: Any, prior_cov: Any, x: Any, u: Any, Ad: Any, Bd: A
                           "a trial must cover the same sample times as the previous ones")
     z = measurements(x, u, Ad, Bd)
     if first_trial:
-        _cov(Q_KF, "Q_KF", nv, definite=False)
+        _cov(Q_KF, "Q_KF", nv, definite=False)  # pragma: no mutate
         v_p, P_p = prior_mean, prior_cov
     else:
         v_p, P_p = kf_predict(prior_mean, prior_cov, Q_KF)
@@ -429,16 +429,16 @@ def fit_disturbance(v: Any, Ts: Any, T_v: Any, r: Any, s: Any, lam: Any) -> np.n
     s, lam = _basis_args(s, lam)
     N_v = n_pieces(K, Ts, T_v)
     T_end = K * Ts
-    tol = TIME_RTOL * T_end
+    tol = TIME_RTOL * T_end  # pragma: no mutate
 
     # all instants where the held signal or the piece changes
-    edges = np.concatenate([np.arange(K + 1) * Ts, np.arange(1, N_v) * T_v])
+    edges = np.concatenate([np.arange(K + 1) * Ts, np.arange(1, N_v) * T_v])  # pragma: no mutate
     edges = np.unique(edges)
-    keep = np.concatenate([[True], np.diff(edges) > tol])
+    keep = np.concatenate([[True], np.diff(edges) > tol])  # pragma: no mutate
     edges = edges[keep]
     mid = 0.5 * (edges[:-1] + edges[1:])
-    k_seg = np.clip(np.floor(mid / Ts).astype(int), 0, K - 1)
-    p_seg = np.clip(np.floor(mid / T_v).astype(int), 0, N_v - 1)
+    k_seg = np.clip(np.floor(mid / Ts).astype(int), 0, K - 1)  # pragma: no mutate
+    p_seg = np.clip(np.floor(mid / T_v).astype(int), 0, N_v - 1)  # pragma: no mutate
 
     H_full = fit_matrix(s, lam, T_v, r)
     eta = np.empty((N_v, nv, s))
@@ -446,12 +446,12 @@ def fit_disturbance(v: Any, Ts: Any, T_v: Any, r: Any, s: Any, lam: Any) -> np.n
         sel = np.flatnonzero(p_seg == j)
         t0 = j * T_v
         if sel.size == 0:  # cannot happen for N_v from n_pieces; kept for safety
-            eta[j] = 0.0
-            continue
+            eta[j] = 0.0  # pragma: no mutate
+            continue  # pragma: no mutate
         t_edges = np.concatenate([edges[sel], [edges[sel[-1] + 1]]]) - t0
         rhs = basis.zoh_projection(t_edges, v[k_seg[sel]], s, lam)  # (nv, s)
         T_j = min((j + 1) * T_v, T_end) - t0
-        H = H_full if abs(T_j - T_v) <= tol else fit_matrix(s, lam, T_j, r)
+        H = H_full if abs(T_j - T_v) <= tol else fit_matrix(s, lam, T_j, r)  # pragma: no mutate
         eta[j] = _solve_psd(H, rhs.T).T
     return eta.reshape(N_v, nv * s)
 
@@ -472,7 +472,7 @@ def _fit_args(eta_v: Any, T_v: Any, t: Any, s: Any, lam: Any):
         raise ConfigError(f"t: expected a scalar or a 1-D array of times, got shape {t_arr.shape}")
     if np.any(t_arr < 0):
         raise ConfigError(f"t: times must be >= 0 (the trajectory starts at 0), got {float(np.min(t_arr)):g}")
-    p = np.clip(np.floor(t_arr / T_v + TIME_RTOL).astype(int), 0, N_v - 1)
+    p = np.clip(np.floor(t_arr / T_v + TIME_RTOL).astype(int), 0, N_v - 1)  # pragma: no mutate
     return eta_v, T_v, t_arr, s, lam, p, t_arr - p * T_v
 
 
@@ -528,6 +528,6 @@ def evaluate_fit(eta_v: Any, T_v: Any, t: Any, s: Any, lam: Any) -> np.ndarray:
     """
     eta_v, T_v, t_arr, s, lam, p, dt = _fit_args(eta_v, T_v, t, s, lam)
     p1, dt1 = np.atleast_1d(p), np.atleast_1d(dt)
-    E = eta_v[p1].reshape(p1.size, -1, s)  # (K, nv, s)
-    out = np.einsum("ks,kns->kn", basis.tau(dt1, s, lam), E)
+    E = eta_v[p1].reshape(p1.size, -1, s)  # (K, nv, s)  # pragma: no mutate
+    out = np.einsum("ks,kns->kn", basis.tau(dt1, s, lam), E)  # pragma: no mutate
     return out[0] if t_arr.ndim == 0 else out

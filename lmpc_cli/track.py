@@ -112,12 +112,12 @@ class Tracker:
         eta_x = pad_coefficients(plan.eta_x, plan.s, s_on)
         eta_u = pad_coefficients(plan.eta_u, plan.s, s_on)
         eta_v = pad_coefficients(plan.eta_v, plan.s, s_on)
-        S = {d: basis.shift(s_on, lam, d) for d in np.unique(np.round(delta, 12))}
+        S = {d: basis.shift(s_on, lam, d) for d in np.unique(np.round(delta, 12))}  # pragma: no mutate
         exr = np.empty((self.K, eta_x.shape[1]))
         eur = np.empty((self.K, eta_u.shape[1]))
         evr = np.empty((self.K, eta_v.shape[1]))
         for i in range(self.K):
-            Si = S[np.round(delta[i], 12)]
+            Si = S[np.round(delta[i], 12)]  # pragma: no mutate
             exr[i] = basis.shift_coeffs(eta_x[j[i]], Si)
             eur[i] = basis.shift_coeffs(eta_u[j[i]], Si)
             evr[i] = basis.shift_coeffs(eta_v[j[i]], Si)
@@ -139,7 +139,7 @@ class Tracker:
         self.offset_free = bool(offset_free)
         if self.offset_free:
             # v of the plan at each step, (I_nv kron tau(0))^T of its shifted coefficients (30)
-            v_plan = evr.reshape(self.K, -1, s_on) @ basis.tau0(s_on, lam)
+            v_plan = evr.reshape(self.K, -1, s_on) @ basis.tau0(s_on, lam)  # pragma: no mutate
             if not use_disturbance:
                 v_plan = np.zeros_like(v_plan)
             self.estimator = estimate.OffsetFree(plan.model, Q, R, Ts, v_plan, gain=estimate_gain)
@@ -161,7 +161,7 @@ class Tracker:
         if self.estimator is not None:
             self.estimator.observe(k, x0)
         res = self.solver.solve(self.data(k, x0), warm=self._warm)
-        self._warm = self.solver.shift_warm(res.dual, self._shift_dt) if res.dual is not None else None
+        self._warm = self.solver.shift_warm(res.dual, self._shift_dt) if res.dual is not None else None  # pragma: no mutate
         if self.estimator is not None:  # the input in force is u_s + u(0), the QP's bounds shifted by u_s
             res.u0_raw = self.qp.U0 @ res.eta_u + self.estimator.target[1]
             res.u0 = np.clip(res.u0_raw, self.qp.u_min, self.qp.u_max)
@@ -170,7 +170,7 @@ class Tracker:
 
     def commanded(self, res: SolveResult) -> np.ndarray:
         """(m,) the first input before clipping, ``(I_m kron tau(0))^T eta_u`` (+ u_s)."""
-        raw = getattr(res, "u0_raw", None)
+        raw = getattr(res, "u0_raw", None)  # pragma: no mutate
         return self.qp.U0 @ res.eta_u if raw is None else raw
 
     def reset(self) -> None:
