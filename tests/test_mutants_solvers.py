@@ -176,3 +176,25 @@ def test_registry(qp):
     assert isinstance(make_solver("daqp", qp, max_iter=9), DAQPSolver)
     with pytest.raises(ConfigError, match=r"^solver: unknown name 'osqp'; choose one of gfdg, cvxpy, daqp$"):
         make_solver("osqp", qp)
+
+
+def test_daqp_duals_meet_the_condensed_kkt_and_count_iterations(qp):
+    """DAQP's dual lam (bounds on w', then the n equalities) satisfies the stationarity of its
+    condensed QP, H_c w' + f + lam_w + C^T lam_eq = 0, and the iteration count is DAQP's."""
+    s = DAQPSolver(qp, tol=1e-9, max_iter=123)
+    nw = qp.m * qp.s
+    n_active = 0
+    for x0, seed in STATES:
+        d = _data(qp, x0, seed)
+        r = s.solve(d)
+        assert r.status == "optimal"
+        assert r.dual.shape == (nw + qp.n,)
+        w = qp.F @ (r.eta_u - d.eta_u_ref)
+        f = s._Mf @ d.b_dyn
+        stat = s._Hc @ w + f + r.dual[:nw] + s._C.T @ r.dual[nw:]
+        assert np.max(np.abs(stat)) <= 1e-9 * max(1.0, np.max(np.abs(f)))
+        assert r.iterations >= 1
+        n_active += int(np.any(r.dual[:nw] != 0))
+    assert n_active >= 2
+    st = s._model.settings
+    assert st["primal_tol"] == 1e-9 and st["dual_tol"] == 1e-9 and st["iter_limit"] == 123
