@@ -153,3 +153,32 @@ def test_loop_kernel_reports_its_own_residual_gap_and_cost(solvers, Q, max_iter)
         ok = res <= s.tol * scale and gap <= s.tol * max(1.0, f)
         assert (code == gfdg._OPTIMAL) == ok
         assert it >= 1 and (it <= max_iter + 4 * qp.m * qp.s + 2)
+
+
+def _loops_solver(qp, **opts):
+    s = gfdg.GFDGSolver(qp, backend="numpy", **opts)
+    s._cargs = _cargs(s)
+    return s
+
+
+@pytest.mark.parametrize("restart", [True, False])
+def test_loop_kernel_gradient_phase_alone(solvers, restart):
+    """max_active_set=0: the GFDG iterations (momentum, restart) without the active-set finish,
+    in both kernels: the same iterates, hence the same iteration counts and points."""
+    qp = solvers[0]
+    ref = gfdg.GFDGSolver(qp, backend="numpy", max_active_set=0, max_iter=20000, restart=restart)
+    loops = _loops_solver(qp, max_active_set=0, max_iter=20000, restart=restart)
+    rng = np.random.default_rng(4)
+    most = 0
+    for x0 in ([0.2, -0.1], [1.0, 0.0], [1.5, 0.0], [-0.5, 0.5]):
+        d = _data(qp, x0, rng)
+        a, b = loops.solve(d), ref.solve(d)
+        _same(a, b, qp, optimal=False)
+        most = max(most, a.iterations)
+        cut = _loops_solver(qp, max_active_set=0, max_iter=3, restart=restart)
+        c, e = cut.solve(d), gfdg.GFDGSolver(qp, backend="numpy", max_active_set=0, max_iter=3,
+                                            restart=restart).solve(d)
+        assert c.status == e.status
+        np.testing.assert_allclose(c.eta_u, e.eta_u, atol=1e-9)
+        np.testing.assert_allclose(c.dual, e.dual, atol=1e-9 * max(1.0, np.max(np.abs(e.dual))))
+    assert most > 20  # some of these need many gradient steps (active bounds)
