@@ -198,3 +198,18 @@ def test_daqp_duals_meet_the_condensed_kkt_and_count_iterations(qp):
     assert n_active >= 2
     st = s._model.settings
     assert st["primal_tol"] == 1e-9 and st["dual_tol"] == 1e-9 and st["iter_limit"] == 123
+
+
+def test_daqp_with_a_dense_input_weight():
+    """Two inputs and a non-diagonal R: the input Hessian in w is dense (qp.hw is None) and
+    DAQP uses Finv^T Hu Finv; the solution equals cvxpy's."""
+    A = np.array([[0.0, 1.0], [-2.0, -0.5]])
+    model = LinearModel(A=A, B=np.array([[0.0, 0.5], [1.0, 0.2]]), G=np.eye(2), u_min=np.array([-1.0, -0.5]),
+                        u_max=np.array([1.5, 0.5]), u_hover=np.zeros(2), state_names=("p", "v"),
+                        input_names=("f", "g"), state_units=("m", "m/s"), input_units=("N", "N"))
+    qpd = problem.build(model, problem.make_basis(3, 3.0), np.diag([5.0, 1.0]), [[0.3, 0.1], [0.1, 0.4]])
+    assert qpd.hw is None and qpd.Finv is not None
+    c, s = CvxpySolver(qpd, tol=1e-9), DAQPSolver(qpd, tol=1e-10)
+    for x0, seed in STATES[:3]:
+        d = _data(qpd, x0, seed)
+        _check_solution(qpd, d, s.solve(d), c.solve(d), atol=1e-5)
