@@ -24,7 +24,7 @@ import numpy as np
 from . import baselines
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
-from .errors import ConfigError, RunTimeFailure
+from .errors import ConfigError, LmpcError, RunTimeFailure
 from .metrics import box_figures
 
 
@@ -201,13 +201,25 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
     always written.
     """
     solver = opts.solver or cfg.controller.solver
-    tracker = controller if controller is not None else make_controller(opts.controller, plan, cfg, solver)
-    if controller is not None and hasattr(controller, "reset"):
-        controller.reset()  # a controller object may have flown before: no stale warm start
-    if opts.controller != "pmpc":
-        solver = getattr(tracker, "solver_name", opts.controller)
-    plant = plant if plant is not None else make_plant(cfg, plan, opts)
     K, n, m, Ts = plan.t.size, plan.model.n, plan.model.m, plan.Ts
+    try:
+        tracker = controller if controller is not None else make_controller(opts.controller, plan, cfg, solver)
+        if controller is not None and hasattr(controller, "reset"):
+            controller.reset()  # a controller object may have flown before: no stale warm start
+        if opts.controller != "pmpc":
+            solver = getattr(tracker, "solver_name", opts.controller)
+        plant = plant if plant is not None else make_plant(cfg, plan, opts)
+    except LmpcError:
+        raise  # bad input: a one-line error before anything flies
+    except Exception as exc:  # a run-time fault while the controller or the plant is set up
+        empty = np.zeros((0, n))
+        return Flight(
+            plan_sha256=plan_sha256, plant=opts.plant, controller=opts.controller, solver=solver, seed=opts.seed,
+            trial=opts.trial, status="aborted", status_reason=fault_reason(exc, "while setting up the flight"),
+            t=plan.t[:0].copy(), x=empty, u=np.zeros((0, m)), x_ref=empty, u_ref=np.zeros((0, m)), x_true=empty,
+            solve_s=np.zeros(0), iterations=np.zeros(0, dtype=np.int64), step_s=np.zeros(0),
+            deadline_miss=np.zeros(0, dtype=bool), converged=np.zeros(0, dtype=bool), config_yaml=cfg.to_yaml(),
+            model=plan.model, extra={"ideal": bool(opts.ideal)})
     X = np.full((K, n), np.nan)
     Xt = np.full((K, n), np.nan)
     U = np.full((K, m), np.nan)

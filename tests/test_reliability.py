@@ -716,3 +716,27 @@ def test_a_plain_hdf5_trajectory_file_reads(tmp_path):
     p = _h5_traj(tmp_path / "traj.h5", "plain")
     d = _desired_of(_file_cfg(tmp_path, p))
     assert d.t.size == 21 and np.isclose(d.x[-1, 1], 0.2) and np.all(np.isnan(d.x[:, 0]))
+
+
+@pytest.mark.parametrize("where", ["controller", "plant"])
+@pytest.mark.parametrize("exc", [np.linalg.LinAlgError("Schur decomposition failed"), FloatingPointError("overflow")])
+def test_a_fault_while_the_flight_is_set_up_is_an_aborted_log_and_exit_1(small, tmp_path, monkeypatch, where, exc):
+    """A run-time fault building the controller or the plant (before the first step): an
+    aborted, readable, empty log and exit 1, never an internal error; bad input stays exit 2."""
+    from lmpc_cli import fly as fly_mod
+
+    _, _, cfg, plan_path, _ = small
+
+    def boom(*a, **k):
+        raise exc
+
+    monkeypatch.setattr(fly_mod, "make_controller" if where == "controller" else "make_plant", boom)
+    out = tmp_path / "f.h5"
+    r = run("fly", plan_path, "-o", out, "-q")
+    assert r.exit_code == 1 and "internal error" not in r.output, r.output
+    fl = art.read_flight(out)
+    assert fl.status == "aborted" and fl.t.size == 0
+    assert "while setting up the flight" in fl.status_reason and type(exc).__name__ in fl.status_reason
+    monkeypatch.undo()
+    monkeypatch.setattr(fly_mod, "make_plant", lambda *a, **k: (_ for _ in ()).throw(ConfigError("simulation.x: bad")))
+    one_line_error(run("fly", plan_path, "-o", tmp_path / "g.h5", "-q"))
