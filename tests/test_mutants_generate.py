@@ -78,6 +78,18 @@ def test_verify_plan_measures_each_residual(plan):
     v_b = max(np.max(plan.model.u_min - ug), np.max(ug - plan.model.u_max), 0.0)
     assert r2["box_violation_between"] == pytest.approx(v_b, rel=1e-12)
     assert v_inst > 0 and v_b >= v_inst - 1e-12
+    # the lower side of the box, and the scale of the dynamics residual from eta_x
+    eu = -3.0 * plan.eta_u
+    ex4 = 5.0 * plan.eta_x
+    r4 = gen.verify_plan(dataclasses.replace(plan, eta_u=eu, eta_x=ex4))
+    w = eu @ F.T
+    assert r4["box_violation_instants"] == pytest.approx(max(np.max(lbw - w), np.max(w - ubw), 0.0), rel=1e-12)
+    ug = np.einsum("ks,jms->jkm", basis.tau(tg, s, lam), eu.reshape(plan.N, m, s))
+    assert r4["box_violation_between"] == pytest.approx(
+        max(np.max(plan.model.u_min - ug), np.max(ug - plan.model.u_max), 0.0), rel=1e-12)
+    dyn = ex4 @ A_x.T + eu @ B_u.T + plan.eta_v @ G_v.T
+    scale = max(np.max(np.abs(ex4)), np.max(np.abs(eu)))
+    assert r4["dynamics_residual"] == pytest.approx(np.max(np.abs(dyn)) / scale, rel=1e-9)
     # a single interval: no continuity to check
     one = dataclasses.replace(plan, eta_x=plan.eta_x[:1], eta_u=plan.eta_u[:1], eta_v=plan.eta_v[:1],
                               x_b=plan.x_b[:1])
