@@ -517,7 +517,9 @@ def test_random_model_matrices_are_config_errors_or_usable(which, shape, fill, s
         return
     A_x, B_u, _ = dynamics_matrices(c.model, c.basis.s, c.basis.lam)
     assert np.all(np.isfinite(np.linalg.solve(A_x, B_u)))
-    with np.errstate(all="raise"):
+    # overflow and invalid operations are faults; underflow to a subnormal or zero (an entry
+    # of 2.2e-309 times Ts, found by hypothesis) is not
+    with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
         Ad, Bd, Gd = discretize(c.model.A, c.model.B, c.model.G, c.controller.Ts)
     assert np.all(np.isfinite(Ad)) and np.all(np.isfinite(Bd)) and np.all(np.isfinite(Gd))
 
