@@ -53,6 +53,15 @@ def write_config(tmp_path: Path, base: Path, **sections) -> Path:
     return write_config_variant(base, tmp_path / f"{base.stem}_test.yaml", validate=False, **sections)
 
 
+def circle_variant(tmp_dir: Path, period: float, lead_in: float, lead_out: float):
+    """The paper's circle config with a shorter circle (20 cm, ``period`` s) and leads, loaded."""
+    from lmpc_cli.config import load_config
+
+    return load_config(write_config(tmp_dir, CONFIGS / "circle.yaml",
+                                    trajectory={"kind": "circle", "diameter": 0.2, "period": period,
+                                                "lead_in": lead_in, "lead_out": lead_out}))
+
+
 @pytest.fixture
 def short_circle(tmp_path: Path, circle_config: Path) -> Path:
     """The paper's circle tuning on a shorter task (2 s circle), for fast loops."""

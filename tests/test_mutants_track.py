@@ -12,19 +12,15 @@ import numpy as np
 import pytest
 
 from lmpc_cli import basis, estimate
-from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.generate import generate
 from lmpc_cli.track import Tracker, pad_coefficients
-from tests.conftest import CONFIGS, write_config
+from tests.conftest import circle_variant
 
 
 @pytest.fixture(scope="module")
 def cfg(tmp_path_factory):
-    d = tmp_path_factory.mktemp("mut_track")
-    return load_config(write_config(d, CONFIGS / "circle.yaml",
-                                    trajectory={"kind": "circle", "diameter": 0.2, "period": 1.0,
-                                                "lead_in": 0.3, "lead_out": 0.2}))
+    return circle_variant(tmp_path_factory.mktemp("mut_track"), period=1.0, lead_in=0.3, lead_out=0.2)
 
 
 @pytest.fixture(scope="module")

@@ -28,18 +28,14 @@ import scipy.linalg
 
 from lmpc_cli import artifacts as art
 from lmpc_cli import basis
-from lmpc_cli.config import load_config
 from lmpc_cli.generate import generate
 from lmpc_cli.trajectories import desired_from_mapping
-from tests.conftest import CONFIGS, write_config
+from tests.conftest import circle_variant
 
 
 @pytest.fixture(scope="module")
 def cfg(tmp_path_factory):
-    d = tmp_path_factory.mktemp("gen")
-    return load_config(write_config(d, CONFIGS / "circle.yaml",
-                                    trajectory={"kind": "circle", "diameter": 0.2, "period": 2.0,
-                                                "lead_in": 0.2, "lead_out": 0.3}))
+    return circle_variant(tmp_path_factory.mktemp("gen"), period=2.0, lead_in=0.2, lead_out=0.3)
 
 
 @pytest.fixture(scope="module")

@@ -33,17 +33,13 @@ import scipy.special
 
 from lmpc_cli import basis
 from lmpc_cli.baselines import make_controller
-from lmpc_cli.config import load_config
 from lmpc_cli.generate import generate
 from lmpc_cli.track import Tracker
-from tests.conftest import CONFIGS, write_config
+from tests.conftest import circle_variant
 
 @pytest.fixture(scope="module")
 def cfg(tmp_path_factory):
-    d = tmp_path_factory.mktemp("track")
-    return load_config(write_config(d, CONFIGS / "circle.yaml",
-                                    trajectory={"kind": "circle", "diameter": 0.2, "period": 1.0,
-                                                "lead_in": 0.3, "lead_out": 0.2}))
+    return circle_variant(tmp_path_factory.mktemp("track"), period=1.0, lead_in=0.3, lead_out=0.2)
 
 
 @pytest.fixture(scope="module")
