@@ -102,7 +102,7 @@ class Tracker:
         self.qp: QPStructure = problem.build(plan.model, b, Q, R)
         self.solver = make_solver(solver, self.qp, tol=tol, max_iter=max_iter)
         self.solver_name = solver
-        self.s = s_on  # the online basis (qp.basis has its instants)
+        self.s, self.t_constraints_rule = s_on, b.rule
         lam, T, Ts = plan.lam, plan.T, plan.Ts
         self.steps = int(round(T / Ts))
         self.K = plan.t.size
