@@ -212,14 +212,7 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
     except LmpcError:
         raise  # bad input: a one-line error before anything flies
     except Exception as exc:  # a run-time fault while the controller or the plant is set up
-        empty = np.zeros((0, n))
-        return Flight(
-            plan_sha256=plan_sha256, plant=opts.plant, controller=opts.controller, solver=solver, seed=opts.seed,
-            trial=opts.trial, status="aborted", status_reason=fault_reason(exc, "while setting up the flight"),
-            t=plan.t[:0].copy(), x=empty, u=np.zeros((0, m)), x_ref=empty, u_ref=np.zeros((0, m)), x_true=empty,
-            solve_s=np.zeros(0), iterations=np.zeros(0, dtype=np.int64), step_s=np.zeros(0),
-            deadline_miss=np.zeros(0, dtype=bool), converged=np.zeros(0, dtype=bool), config_yaml=cfg.to_yaml(),
-            model=plan.model, extra={"ideal": bool(opts.ideal)})
+        return setup_fault_flight(plan, plan_sha256, cfg, opts, solver, exc)
     X = np.full((K, n), np.nan)
     Xt = np.full((K, n), np.nan)
     U = np.full((K, m), np.nan)
@@ -305,6 +298,21 @@ def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,
         x_true=Xt[sl], solve_s=solve_s[sl], iterations=iters[sl], step_s=step_s[sl],
         deadline_miss=np.zeros(k_done, dtype=bool), converged=conv[sl], config_yaml=cfg.to_yaml(),
         model=plan.model, extra=extra)
+
+
+def setup_fault_flight(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions, solver: str,
+                       exc: BaseException) -> Flight:
+    """The aborted, empty log of a flight whose controller or plant failed to set up (a run-time
+    fault before the first step, in-process or over ``udp://``)."""
+    n, m = plan.model.n, plan.model.m
+    empty = np.zeros((0, n))
+    return Flight(
+        plan_sha256=plan_sha256, plant=opts.plant, controller=opts.controller, solver=solver, seed=opts.seed,
+        trial=opts.trial, status="aborted", status_reason=fault_reason(exc, "while setting up the flight"),
+        t=plan.t[:0].copy(), x=empty, u=np.zeros((0, m)), x_ref=empty, u_ref=np.zeros((0, m)), x_true=empty,
+        solve_s=np.zeros(0), iterations=np.zeros(0, dtype=np.int64), step_s=np.zeros(0),
+        deadline_miss=np.zeros(0, dtype=bool), converged=np.zeros(0, dtype=bool), config_yaml=cfg.to_yaml(),
+        model=plan.model, extra={"ideal": bool(opts.ideal)})
 
 
 def controller_facts(controller) -> dict:

@@ -60,8 +60,10 @@ import numpy as np
 
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
-from .fly import FlyOptions, fault_reason, make_controller, signal_reason, signals_as_flag, state_fault, state_limits
+from .errors import LmpcError
 from .estimate import predict_state, update_model_error
+from .fly import (FlyOptions, fault_reason, make_controller, setup_fault_flight, signal_reason, signals_as_flag,
+                  state_fault, state_limits)
 from .learn import discretize
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
 
@@ -186,7 +188,12 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     parse_url(url)
     safety, model = cfg.safety, plan.model
     solver = opts.solver or cfg.controller.solver
-    tracker = controller if controller is not None else make_controller(opts.controller, plan, cfg, solver)
+    try:
+        tracker = controller if controller is not None else make_controller(opts.controller, plan, cfg, solver)
+    except LmpcError:
+        raise  # bad input, before anything is sent
+    except Exception as exc:  # a run-time fault before the vehicle is contacted
+        return setup_fault_flight(plan, plan_sha256, cfg, opts, solver, exc)
     if opts.controller != "pmpc":
         solver = getattr(tracker, "solver_name", opts.controller)
     K, n, m, Ts = plan.t.size, model.n, model.m, plan.Ts

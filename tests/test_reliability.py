@@ -742,3 +742,15 @@ def test_a_fault_while_the_flight_is_set_up_is_an_aborted_log_and_exit_1(small, 
     monkeypatch.undo()
     monkeypatch.setattr(fly_mod, "make_plant", lambda *a, **k: (_ for _ in ()).throw(ConfigError("simulation.x: bad")))
     one_line_error(run("fly", plan_path, "-o", tmp_path / "g.h5", "-q"))
+
+
+def test_a_fault_while_the_udp_flight_is_set_up_is_an_aborted_log(small, monkeypatch):
+    """The same over udp://: the controller fails to build before the vehicle is contacted."""
+    from lmpc_cli import realtime
+
+    _, _, cfg, _, plan = small
+    monkeypatch.setattr(realtime, "make_controller",
+                        lambda *a, **k: (_ for _ in ()).throw(np.linalg.LinAlgError("no Riccati solution")))
+    fl = realtime.fly_udp(plan, "0" * 64, cfg, FlyOptions(), "udp://127.0.0.1:9")
+    assert fl.status == "aborted" and fl.t.size == 0
+    assert "while setting up the flight" in fl.status_reason and "LinAlgError" in fl.status_reason
