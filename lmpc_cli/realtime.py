@@ -62,8 +62,9 @@ from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .errors import LmpcError
 from .estimate import predict_state, update_model_error
-from .fly import (FlyOptions, fault_reason, make_controller, setup_fault_flight, signal_reason, signals_as_flag,
-                  state_fault, state_limits)
+from .fly import (FlyOptions, commanded_input, controller_facts, fault_reason, make_controller, setup_fault_flight,
+                  signal_reason, signals_as_flag, state_fault, state_limits)
+from .metrics import box_figures
 from .learn import discretize
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
 
@@ -205,6 +206,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
 
     X = np.full((K, n), np.nan)
     U = np.full((K, m), np.nan)
+    U_cmd = np.full((K, m), np.nan)  # the first input before clipping (lmpc_cli.metrics.box_figures)
     solve_s, step_s, late = np.zeros(K), np.zeros(K), np.zeros(K)
     iters = np.zeros(K, dtype=np.int64)
     conv = np.zeros(K, dtype=bool)
@@ -257,7 +259,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                     k_now = min(int((wake - t_first) // Ts), K - 1)
                     for j in range(k, k_now):
                         x_est = predict_state(Ad, Bd, x_est, u_prev, w_hat)
-                        X[j], U[j], conv[j], miss[j] = x_est, u_prev, True, True
+                        X[j], U[j], U_cmd[j], conv[j], miss[j] = x_est, u_prev, u_prev, True, True
                     k_done = k = k_now
                     deadline = t_first + k * Ts
                     stamp_prev = None
@@ -297,6 +299,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                 solve_s[k] = perf() - ts
                 u = res.u0
                 X[k], U[k], iters[k], conv[k] = x_est, u, res.iterations, res.converged
+                U_cmd[k] = commanded_input(tracker, res)
                 k_done = k + 1
                 consecutive = 0 if res.converged else consecutive + 1
                 if consecutive >= safety.max_nonconverged:
@@ -348,6 +351,8 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
         "commands_sent": int(link_stats["sent"].get("command", 0)),
         "heartbeats_sent": int(link_stats["sent"].get("heartbeat", 0)),
         "link_stats": json.dumps(link_stats, sort_keys=True),
+        **controller_facts(tracker),
+        **box_figures(U[sl], U_cmd[sl], model.u_min, model.u_max),
     })
     for r, c in link_stats["dropped"].items():
         extra[f"packets_dropped_{r}"] = int(c)

@@ -862,3 +862,16 @@ def test_lmpc_fly_over_udp_aborts_writes_the_log_and_exits_1_within_half_a_secon
     assert 0 < fl.t.size < plan.t.size
     if event == "SIGINT":
         assert vstats["session_ends"] == {"disarmed by the controller": 1}
+
+
+def test_the_udp_log_records_the_online_problem_and_the_box(short):
+    """The real-time loop's log carries the same figures as the in-process one (docs/ARTIFACTS.md)."""
+    _, cfg, plan = short
+    vehicle = _PlantVehicle(plan, cfg, seed=3)
+    fl = realtime.fly_udp(plan, "f" * 64, _with_timeout(cfg, 20), FlyOptions(seed=3), "udp://127.0.0.1:9",
+                          vehicle=vehicle)
+    ex = fl.extra
+    assert (ex["online_s"], ex["online_t_constraints"], bool(ex["offset_free"])) == \
+        (cfg.controller.s, cfg.controller.t_constraints, False)
+    assert ex["applied_violation"] <= 1e-9 and ex["commanded_violation"] >= 0
+    assert 0 <= ex["steps_at_box_pct"] <= 100 and 0 <= ex["steps_clipped_pct"] <= 100
