@@ -126,6 +126,15 @@ def check_output(path: str | Path, inputs: Iterable[str | Path | None] = ()) -> 
     return real
 
 
+def trial_dirs(run_dir: str | Path) -> list[tuple[int, Path]]:
+    """The ``trial_K`` folders of a trial-loop run (``make trials``), sorted by K."""
+    out = []
+    for p in Path(run_dir).glob("trial_*"):
+        if p.is_dir() and p.name[6:].isdigit():
+            out.append((int(p.name[6:]), p))
+    return sorted(out)
+
+
 def _temp_next_to(path: Path) -> tuple[int, Path]:
     """A new file next to ``path`` (same file system, for the rename), created with mode
     0666 less the umask, as any file a program creates (``tempfile`` would give 0600)."""

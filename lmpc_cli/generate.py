@@ -72,7 +72,7 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     T, N_pred, Ts = gen.T, gen.N_pred, cfg.controller.Ts
     desired = desired_from_mapping(cfg.trajectory, model.state_names, base_dir=cfg.base_dir)
     steps = int(round(T / Ts))
-    N = max(int(math.ceil(desired.duration / T - 1e-9)), 1)
+    N = plan_intervals(desired.duration, T)
     if max_intervals == "config":
         max_intervals = gen.max_intervals
     check_size(N, T, max_intervals, cfg.source)
@@ -150,6 +150,12 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     stats["t_task_start"], stats["t_task_end"] = desired.t_task
     stats["learned"] = learned is not None
     return Plan(**{**plan.__dict__, "stats": stats})
+
+
+def plan_intervals(duration: float, T: float) -> int:
+    """N, the intervals of length T a plan of a ``duration`` s trajectory has (at least one);
+    the plan then has K = N T / Ts samples."""
+    return max(int(math.ceil(duration / T - 1e-9)), 1)
 
 
 def check_learned(learned: Learned, cfg: ExperimentConfig, K: int) -> None:

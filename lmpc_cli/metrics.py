@@ -55,3 +55,18 @@ def box_figures(u_applied: np.ndarray, u_commanded: np.ndarray, u_min: np.ndarra
             "commanded_violation": float(np.max(v)),
             "steps_at_box_pct": 100.0 * float(np.mean(at_box)),
             "steps_clipped_pct": 100.0 * float(np.mean(v > 1e-9 * np.max(rng)))}
+
+
+def median_p99(a: np.ndarray, ignore_nan: bool = False) -> tuple[float, float]:
+    """Median and 99th percentile of a sample (numpy's default linear interpolation).
+
+    The one rule for the solve-time figures of a flight (``lmpc fly``, ``lmpc info``,
+    ``lmpc report``, ``lmpc compare``, ``lmpc bench``). ``ignore_nan``: NaN entries (a
+    solver without its own timer) are left out. An empty sample gives (NaN, NaN).
+    """
+    a = np.asarray(a, dtype=float)
+    if a.size == 0:
+        return float("nan"), float("nan")
+    if ignore_nan:
+        return float(np.nanmedian(a)), float(np.nanpercentile(a, 99))
+    return float(np.median(a)), float(np.percentile(a, 99))
