@@ -24,6 +24,7 @@ are redrawn. Timing depends on the machine and its load: see ``machine``.
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 from typing import Any, Callable, Sequence
@@ -31,11 +32,13 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from . import problem
-from .config import PAPER_Q, PAPER_R, online_s_default
+from .config import online_s_default
 from .errors import ConfigError
-from .learn import discretize
-from .models import LinearModel
+from .metrics import median_p99
+from .models import LinearModel, discretize
 from .solvers import SOLVERS, make_solver
+from .vehicles.flying_platform import PAPER_Q, PAPER_R
+from .vehicles.flying_platform.params import default_model
 
 #: Section VI-C tuning
 Q_PAPER = np.diag(PAPER_Q).astype(float)  # Section VI-C
@@ -49,8 +52,8 @@ def _stats(ns: Sequence[int]) -> dict[str, Any]:
     a = np.asarray(ns, dtype=float) * 1e-9
     if a.size == 0:
         return {"median_s": float("nan"), "p99_s": float("nan"), "max_s": float("nan"), "n": 0}
-    return {"median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
-            "max_s": float(np.max(a)), "n": int(a.size)}
+    median, p99 = median_p99(a)
+    return {"median_s": median, "p99_s": p99, "max_s": float(np.max(a)), "n": int(a.size)}
 
 
 def _iter_stats(its: Sequence[int]) -> dict[str, float]:
@@ -61,9 +64,7 @@ def _iter_stats(its: Sequence[int]) -> dict[str, float]:
 
 
 def _machine(solvers: dict) -> dict[str, Any]:
-    import numpy
-
-    info: dict[str, Any] = {"python": platform.python_version(), "numpy": numpy.__version__,
+    info: dict[str, Any] = {"python": platform.python_version(), "numpy": np.__version__,
                             "platform": platform.platform(), "processor": platform.processor()}
     try:
         with open("/proc/cpuinfo") as fh:
@@ -73,8 +74,6 @@ def _machine(solvers: dict) -> dict[str, Any]:
     except OSError:
         pass
     try:
-        import os
-
         info["load_average"] = list(os.getloadavg())
     except (OSError, AttributeError):
         pass
@@ -116,7 +115,8 @@ def run_bench(model: LinearModel | None = None, *, s: int | None = None, lam: fl
 
     Parameters
     ----------
-    model : linear model (default: the Flying Platform, ``vehicle.default_model()``)
+    model : linear model (default: the Flying Platform,
+        :func:`lmpc_cli.vehicles.flying_platform.params.default_model`)
     s, lam : online basis size (default: the config default for the paper's plan,
         :func:`lmpc_cli.config.online_s_default` of 5, i.e. 12) and decay lambda (1/s)
     t_constraints : the online constraint instants (default Gauss-Radau, the config default)
@@ -140,10 +140,8 @@ def run_bench(model: LinearModel | None = None, *, s: int | None = None, lam: fl
     n, iterations, status counts), ``ratios``, ``accuracy``, ``warm_modes``,
     ``setup`` and ``machine``. Times in s.
     """
-    from . import vehicle
-
     if model is None:
-        model = vehicle.default_model()
+        model = default_model()
     Q = Q_PAPER if Q is None else np.asarray(Q, dtype=float)
     R = R_PAPER if R is None else np.asarray(R, dtype=float)
     for nm in solvers:

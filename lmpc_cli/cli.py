@@ -14,10 +14,29 @@ import sys
 from pathlib import Path
 from typing import Annotated, Callable, Optional
 
+import numpy as np
 import typer
 
 from . import __version__
+from . import artifacts as art
+from . import plots
+from .bench import format_bench, run_bench
+from .benchmarks.scaling import QUICK as SCALING_QUICK
+from .benchmarks.scaling import format_scaling, plot_scaling, scaling_bench
+from .compare import compare_markdown, run_compare
+from .config import load_config, write_config_variant
+from .controllers import NAMES as CONTROLLERS
 from .errors import ConfigError, LmpcError, RunTimeFailure
+from .fly import tracking_errors
+from .metrics import median_p99
+from .sitl import serve
+from .solvers import SOLVERS
+from .stages import describe, run_fly, run_generate, run_learn, run_report
+
+try:  # recent typer carries its own copy of click
+    from typer._click.exceptions import UsageError
+except ImportError:  # pragma: no cover - typer on click
+    from click.exceptions import UsageError
 
 app = typer.Typer(
     name="lmpc",
@@ -100,6 +119,27 @@ class _Bar:
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
 
 
+def _either(names: list[str], last: str) -> str:
+    """'a', 'b' <last> 'c'."""
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} {last} {names[-1]}"
+
+
+#: what each controller is, for the help of ``lmpc fly --controller`` (the names and their
+#: order come from :data:`lmpc_cli.controllers.NAMES`)
+_CONTROLLER_HELP = {"pmpc": "the parametrized MPC (28)/(41)",
+                    "dmpc": "discrete finite-horizon MPC, cvxpy/OSQP",
+                    "dmpc-osqp": "OSQP directly", "lqr": "clipped LQR"}
+
+
+def _controller_help() -> str:
+    said = [f"'{n}'" + (f" ({_CONTROLLER_HELP[n]})" if n in _CONTROLLER_HELP else "") for n in CONTROLLERS]
+    return f"{said[0]}, or the baselines {_either(said[1:], 'and')}." if len(said) > 1 else f"{said[0]}."
+
+
+CONTROLLER_HELP = _controller_help()
+SOLVER_HELP = f"{_either([repr(n) for n in SOLVERS], 'or')} (default: config)."
+
+
 @app.command()
 def generate(
     config: Annotated[Path, typer.Argument(help="Experiment config (YAML).")],
@@ -109,8 +149,6 @@ def generate(
     quiet: Quiet = False,
 ) -> None:
     """Turn a desired trajectory into a feasible plan (Section III, eqs. 13-24; 40)."""
-    from .stages import run_generate
-
     bar = _Bar("generate", quiet)
     plan = _run(lambda: run_generate(config, out, disturbance, progress=bar))
     bar.close()
@@ -128,10 +166,8 @@ def fly(
     out: Annotated[Path, typer.Option("-o", "--out", help="Flight log to write (lmpc.flight, HDF5).")],
     plant: Annotated[str, typer.Option(help="'sim' (simulated vehicle), 'linear' (the model itself) or "
                                             "udp://HOST:PORT (a vehicle on the network link, docs/protocol.md).")] = "sim",
-    controller: Annotated[str, typer.Option(help="'pmpc' (the parametrized MPC (28)/(41)), or the baselines "
-                                                 "'dmpc' (discrete finite-horizon MPC, cvxpy/OSQP), 'dmpc-osqp' (OSQP directly) "
-                                                 "and 'lqr' (clipped LQR).")] = "pmpc",
-    solver: Annotated[Optional[str], typer.Option(help="'gfdg', 'cvxpy' or 'daqp' (default: config).")] = None,
+    controller: Annotated[str, typer.Option(help=CONTROLLER_HELP)] = "pmpc",
+    solver: Annotated[Optional[str], typer.Option(help=SOLVER_HELP)] = None,
     seed: Annotated[Optional[int], typer.Option(min=0, max=2**63 - 1, help="Seed of the noise (default: "
                                                                           "1000 seed + trial).")] = None,
     trial: Annotated[int, typer.Option(min=1, max=2**63 - 1, help="Trial number recorded in the log.")] = 1,
@@ -151,25 +187,20 @@ def fly(
     quiet: Quiet = False,
 ) -> None:
     """Track a plan in closed loop with the parametrized MPC (Section IV, eqs. 25-28, 41)."""
-    from .stages import run_fly
-
     bar = _Bar("fly", quiet)
     fl = _run(lambda: run_fly(plan, out, plant=plant, controller=controller, solver=solver, seed=seed,
                               trial=trial, config=config, ideal=ideal, progress=bar,
                               rt_priority=rt_priority, handshake_timeout_s=handshake_timeout, hold=hold,
                               aborted_out=aborted_out))
     bar.close()
-    import numpy as np
-
-    from .fly import tracking_errors
-
     written = aborted_out if fl.status != "completed" and aborted_out is not None else out
     msg = f"wrote {written}: {fl.status}, {fl.t.size} steps"
     if fl.t.size:
         if {"x", "y"} <= set(fl.model.state_names):
             msg += f", RMS xy error vs plan {1e3 * tracking_errors(fl)['rms_ref_m']:.2f} mm"
-        msg += (f", solve median {1e6 * np.median(fl.solve_s):.0f} us p99 "
-                f"{1e6 * np.percentile(fl.solve_s, 99):.0f} us, non-converged {fl.n_nonconverged}")
+        solve_median, solve_p99 = median_p99(fl.solve_s)
+        msg += (f", solve median {1e6 * solve_median:.0f} us p99 "
+                f"{1e6 * solve_p99:.0f} us, non-converged {fl.n_nonconverged}")
         if plant.startswith("udp://"):
             ex = fl.extra
             msg += (f", deadline misses {int(np.sum(fl.deadline_miss))}, jitter p99 "
@@ -188,11 +219,7 @@ def learn(
     prior: Annotated[Optional[Path], typer.Option(help="Previous trial's estimate (lmpc.learned).")] = None,
 ) -> None:
     """Update the trial-domain Kalman filter and fit eta_v (Section V, eqs. 29-39)."""
-    from .stages import run_learn
-
     lr = _run(lambda: run_learn(flight, out, prior))
-    import numpy as np
-
     typer.echo(f"wrote {out}: trial {lr.trial}, {lr.eta_v.shape[0]} pieces of {lr.T_v:g} s, "
                f"max |v| {np.max(np.abs(lr.v_mean)):.3g}")
 
@@ -205,9 +232,6 @@ def plot(
     pdf: Annotated[bool, typer.Option(help="Also write PDF files.")] = False,
 ) -> None:
     """Draw a plan (Figure 2 analogue, xy path, inputs) or a flight (paths, states, inputs, timing)."""
-    from . import artifacts as art
-    from . import plots
-
     def go():
         schema = art.schema_of(artifact)
         if schema == art.PLAN:
@@ -229,8 +253,6 @@ def report(
     pdf: Annotated[bool, typer.Option(help="Also write PDF files.")] = False,
 ) -> None:
     """Summarize a trial loop: summary.json, summary.md, Figure 4 analogue and error per trial."""
-    from .stages import run_report
-
     summary = _run(lambda: run_report(run_dir, pdf=pdf))
     typer.echo((run_dir / "summary.md").read_text())
     for p in summary["figures"]:
@@ -240,8 +262,6 @@ def report(
 @app.command()
 def info(artifact: Annotated[Path, typer.Argument(help="Any lmpc artifact.")]) -> None:
     """Print the key facts and checks of an artifact as JSON."""
-    from .stages import describe
-
     d = _run(lambda: describe(artifact))
     typer.echo(json.dumps(d, indent=2, default=float))
 
@@ -257,19 +277,30 @@ def bench(
                                                                       "config default for the paper's s = 5).")] = None,
     t_constraints: Annotated[str, typer.Option(help="Online constraint instants: gauss-radau or "
                                                     "gauss-laguerre (the paper's).")] = "gauss-radau",
+    out: Annotated[Optional[Path], typer.Option(
+        "-o", "--out", help="With --scaling: also write scaling.json, scaling.md and scaling.png "
+                            "into this folder.")] = None,
     quiet: Quiet = False,
 ) -> None:
     """Time GFDG against the reference solvers (closed-loop regulation and cold solves)."""
     bar = _Bar("bench", quiet or json_out)
     if scaling:
-        from .scaling import format_scaling, scaling_bench
-
-        res = _run(lambda: scaling_bench(seed=seed, progress=bar))
+        res = _run(lambda: scaling_bench(seed=seed, progress=bar, **(SCALING_QUICK if quick else {})))
         bar.close()
-        typer.echo(json.dumps(res, indent=2, default=float) if json_out else format_scaling(res))
-        return
-    from .bench import format_bench, run_bench
+        text = format_scaling(res)
+        typer.echo(json.dumps(res, indent=2, default=float) if json_out else text)
+        if out is not None:
+            def write() -> Path:
+                out.mkdir(parents=True, exist_ok=True)
+                art.write_text_atomic(out / "scaling.json", json.dumps(res, indent=2, default=float) + "\n")
+                art.write_text_atomic(out / "scaling.md", text)
+                return plot_scaling(res, out / "scaling.png")
 
+            typer.echo(str(_run(write)), err=True)
+        return
+    if out is not None:
+        typer.echo("error: --out: only with --scaling", err=True)
+        raise typer.Exit(2)
     kw = dict(n_closed=10, duration=1.0, n_cold=100) if quick else {}
     res = _run(lambda: run_bench(seed=seed, progress=bar, s=s, t_constraints=t_constraints, **kw))
     bar.close()
@@ -296,9 +327,6 @@ def sitl(
                                                                              "permitted.")] = None,
 ) -> None:
     """Run the simulated vehicle as a separate real-time process speaking the UDP protocol."""
-    from .config import load_config
-    from .sitl import serve
-
     def go():
         cfg = load_config(config)
         return serve(cfg, port, host=host, seed=seed, loss=loss, delay=delay, jitter=jitter,
@@ -316,7 +344,7 @@ def compare(
     config: Annotated[Path, typer.Argument(help="Experiment config (YAML).")],
     out: Annotated[Path, typer.Option("-o", "--out", help="Folder for compare.md, compare.json and plots.")],
     trials: Annotated[int, typer.Option(min=1, help="Trials with learning per controller.")] = 6,
-    controllers: Annotated[str, typer.Option(help="Comma-separated: pmpc, dmpc, dmpc-osqp, lqr.")] = "pmpc,dmpc,lqr",
+    controllers: Annotated[str, typer.Option(help=f"Comma-separated: {', '.join(CONTROLLERS)}.")] = "pmpc,dmpc,lqr",
     plant: Annotated[str, typer.Option(help="'sim' or 'linear', as lmpc fly --plant.")] = "sim",
     trajectory: Annotated[Optional[str], typer.Option(
         help="JSON mapping replacing the config's trajectory section; the variant config is written "
@@ -324,10 +352,6 @@ def compare(
     plot: Annotated[bool, typer.Option(help="Write compare_xy.png.")] = True,
 ) -> None:
     """Fly the experiment with each controller, without and with learning, and tabulate."""
-    from . import artifacts as art
-    from .compare import compare_markdown, run_compare
-    from .config import write_config_variant
-
     def go():
         path = config
         if trajectory is not None:
@@ -347,16 +371,10 @@ def compare(
     typer.echo(compare_markdown(_run(go)))
 
 
-
 def entry(prog_name: str | None = None) -> None:
     """The ``lmpc`` console script: click's usage errors (a bad option value, a
     missing argument) become one ``error:`` line with exit code 2, like ours.
     ``prog_name`` names the program in messages (default: from ``sys.argv[0]``)."""
-    try:  # recent typer carries its own copy of click
-        from typer._click.exceptions import UsageError
-    except ImportError:  # pragma: no cover - typer on click
-        from click.exceptions import UsageError
-
     try:
         code = app(standalone_mode=False, prog_name=prog_name)
     except UsageError as exc:

@@ -1,10 +1,10 @@
 r"""Controller comparison: the parametrized MPC against conventional baselines.
 
 :func:`run_compare` flies one configuration's task with each controller
-(:mod:`lmpc_cli.baselines`: ``pmpc``, ``dmpc``, ``dmpc-osqp``, ``lqr``) through
+(:data:`lmpc_cli.controllers.NAMES`: ``pmpc``, ``dmpc``, ``dmpc-osqp``, ``lqr``) through
 the trial loop of :mod:`lmpc_cli.stages`, generate -> fly -> learn -> generate
 with the learned disturbance -> ..., with the same seeds for every controller
-(``seed = cfg.seed * 1000 + trial``, as ``lmpc fly``). The learned disturbance
+(``seed = cfg.seed * 1000 + trial``, as ``lmpc fly``: :func:`lmpc_cli.stages.flight_seed`). The learned disturbance
 enters every controller's plan (40); pmpc also uses it in its online
 constraint (41), dmpc in its prediction (``G_d v``), and LQR only through the
 replanned feedforward ``u_ref``. Each controller learns from its own flights.
@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -39,10 +38,13 @@ import numpy as np
 
 from . import artifacts as art
 from . import basis
-from .baselines import CONTROLLERS, decision_variables, make_controller
-from .metrics import box_violation
 from .config import ExperimentConfig, load_config
+from .controllers import NAMES, decision_variables, make
 from .errors import ConfigError
+from .fly import FlyOptions, fly, tracking_errors
+from .metrics import box_violation, median_p99
+from .plots import plot_compare
+from .stages import flight_seed, run_generate, run_learn
 
 Progress = Callable[[int, int], None] | None
 
@@ -98,8 +100,6 @@ class Recorded:
 def fly_controller(plan: art.Plan, plan_sha256: str, cfg: ExperimentConfig, opts, controller: Any,
                    progress: Progress = None, plant: Any = None) -> art.Flight:
     """Fly ``plan`` with ``controller`` (Tracker interface): reset it, then :func:`lmpc_cli.fly.fly`."""
-    from .fly import fly
-
     controller.reset()
     return fly(plan, plan_sha256, cfg, opts, progress=progress, plant=plant, controller=controller)
 
@@ -136,8 +136,6 @@ def between_instants_violation(eta_u: np.ndarray, s: int, lam: float, u_min: np.
 
 def flight_stats(fl: art.Flight, plan: art.Plan, rec: Recorded | None = None) -> dict:
     """Errors, timing and box figures of one flight (units: mm, us, input units)."""
-    from .fly import tracking_errors
-
     m = plan.model
     out: dict[str, Any] = {"trial": int(fl.trial), "status": fl.status, "status_reason": fl.status_reason,
                            "steps": int(fl.t.size), "nonconverged": fl.n_nonconverged}
@@ -147,8 +145,9 @@ def flight_stats(fl: art.Flight, plan: art.Plan, rec: Recorded | None = None) ->
     out["rms_des_mm"] = 1e3 * err.get("rms_des_m", np.nan)
     out["max_des_mm"] = 1e3 * err.get("max_des_m", np.nan)
     out["rms_ref_mm"] = 1e3 * err["rms_ref_m"]
-    out["solve_median_us"] = 1e6 * float(np.median(fl.solve_s))
-    out["solve_p99_us"] = 1e6 * float(np.percentile(fl.solve_s, 99))
+    solve_median, solve_p99 = median_p99(fl.solve_s)
+    out["solve_median_us"] = 1e6 * solve_median
+    out["solve_p99_us"] = 1e6 * solve_p99
     out["iterations_median"] = float(np.median(fl.iterations))
     out["iterations_max"] = int(np.max(fl.iterations))
     rng = m.u_max - m.u_min
@@ -159,8 +158,9 @@ def flight_stats(fl: art.Flight, plan: art.Plan, rec: Recorded | None = None) ->
     if rec is not None:
         st = np.asarray(rec.solver_time, dtype=float)[:fl.t.size]
         if np.any(np.isfinite(st)):
-            out["solver_internal_median_us"] = 1e6 * float(np.nanmedian(st))
-            out["solver_internal_p99_us"] = 1e6 * float(np.nanpercentile(st, 99))
+            internal_median, internal_p99 = median_p99(st, ignore_nan=True)
+            out["solver_internal_median_us"] = 1e6 * internal_median
+            out["solver_internal_p99_us"] = 1e6 * internal_p99
         if rec.eta_u:
             qp = rec.inner.qp  # the online basis, which may be larger than the plan's
             b = between_instants_violation(np.asarray(rec.eta_u)[:fl.t.size], qp.s, qp.basis.lam,
@@ -178,9 +178,6 @@ def flight_stats(fl: art.Flight, plan: art.Plan, rec: Recorded | None = None) ->
 
 def _trial_loop(name: str, config_path: Path, cfg: ExperimentConfig, out: Path, trials: int, plant: str,
                 ctrl_opts: dict, log: Callable[[str], None], plan1: Path) -> dict:
-    from .fly import FlyOptions
-    from .stages import run_generate, run_learn
-
     rows: list[dict] = []
     flights: dict[int, Path] = {}
     sizes: dict | None = None
@@ -196,9 +193,9 @@ def _trial_loop(name: str, config_path: Path, cfg: ExperimentConfig, out: Path, 
             plan = art.read_plan(ppath)
         else:
             plan = run_generate(config_path, ppath, disturbance=prior)
-        ctrl = Recorded(make_controller(name, plan, cfg, **ctrl_opts), name)
+        ctrl = Recorded(make(name, plan, cfg, **ctrl_opts), name)
         sizes = decision_variables(ctrl)
-        opts = FlyOptions(plant=plant, controller=name, seed=cfg.seed * 1000 + k, trial=k)
+        opts = FlyOptions(plant=plant, controller=name, seed=flight_seed(cfg, k), trial=k)
         t0 = time.perf_counter()
         fl = fly_controller(plan, art.sha256(ppath), cfg, opts, ctrl)
         fpath = d / "flight.h5"
@@ -225,12 +222,14 @@ def _trial_loop(name: str, config_path: Path, cfg: ExperimentConfig, out: Path, 
         if rows and key in rows[0]:
             summary[key] = rows[0][key]
     if solve.size:
-        summary["solve_median_us"] = 1e6 * float(np.median(solve))
-        summary["solve_p99_us"] = 1e6 * float(np.percentile(solve, 99))
+        solve_median, solve_p99 = median_p99(solve)
+        summary["solve_median_us"] = 1e6 * solve_median
+        summary["solve_p99_us"] = 1e6 * solve_p99
         summary["solve_max_us"] = 1e6 * float(np.max(solve))
     if internal.size and np.any(np.isfinite(internal)):
-        summary["solver_internal_median_us"] = 1e6 * float(np.nanmedian(internal))
-        summary["solver_internal_p99_us"] = 1e6 * float(np.nanpercentile(internal, 99))
+        internal_median, internal_p99 = median_p99(internal, ignore_nan=True)
+        summary["solver_internal_median_us"] = 1e6 * internal_median
+        summary["solver_internal_p99_us"] = 1e6 * internal_p99
     for key in ("applied_violation", "commanded_violation", "between_instants_violation"):
         vals = [r[key] for r in rows if key in r]
         if vals:
@@ -254,10 +253,10 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
     config_path : experiment config (e.g. ``configs/circle.yaml``)
     out_dir : output folder (created)
     trials : trials per controller (>= 1); trial 1 has no learned disturbance
-    controllers : names from :data:`lmpc_cli.baselines.CONTROLLERS`
+    controllers : names from :data:`lmpc_cli.controllers.NAMES`
     progress : optional callable(done, total), called after each flight
     plant : ``sim`` or ``linear`` (as ``lmpc fly --plant``)
-    controller_options : optional {name: kwargs} for :func:`lmpc_cli.baselines.make_controller`
+    controller_options : optional {name: kwargs} for :func:`lmpc_cli.controllers.make`
     log : optional callable(str) for one line per flight
     plot : write ``compare_xy.png`` with :func:`lmpc_cli.plots.plot_compare`
     merge : keep the other controllers of an existing ``compare.json`` in ``out_dir`` made
@@ -268,8 +267,6 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
     dict, as written to ``compare.json``: per controller its QP size, timing,
     per-trial errors and box figures, and the pmpc-to-dmpc ratios when both ran.
     """
-    from .stages import run_generate
-
     config_path = Path(config_path)
     out = Path(out_dir)
     if plant not in ("sim", "linear"):
@@ -281,8 +278,8 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
     if not controllers:
         raise ConfigError("controllers: give at least one")
     for c in controllers:
-        if c not in CONTROLLERS:
-            raise ConfigError(f"controllers: {c!r} is not one of {', '.join(CONTROLLERS)}")
+        if c not in NAMES:
+            raise ConfigError(f"controllers: {c!r} is not one of {', '.join(NAMES)}")
     if len(set(controllers)) != len(controllers):
         raise ConfigError("controllers: each controller at most once")
     cfg = load_config(config_path)
@@ -301,15 +298,13 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
             progress(done, total)
     old = _previous(out / "compare.json", config_path, trials, plant) if merge else {}
     merged = {**{k: v for k, v in old.items() if k not in results}, **results}
-    results = dict(sorted(merged.items(), key=lambda kv: CONTROLLERS.index(kv[0])))
+    results = dict(sorted(merged.items(), key=lambda kv: NAMES.index(kv[0])))
     summary: dict[str, Any] = {"config": str(config_path), "trials": trials, "plant": plant,
                                "trajectory": cfg.resolved["trajectory"], "seed": cfg.seed,
                                "Ts": cfg.controller.Ts, "controllers": results}
     summary["ratios"] = _ratios(results, trials)
     figs: list[str] = []
     if plot:
-        from .plots import plot_compare
-
         entries = {}
         for name, r in results.items():
             e = {"plan": str(plan1), "trial_1": r["flights"].get("trial_1")}
@@ -436,13 +431,3 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
-
-
-# ----------------------------------------------------------------------------- command line
-
-
-if __name__ == "__main__":  # pragma: no cover - ``python -m lmpc_cli.compare ...`` is ``lmpc compare ...``
-    from .cli import entry
-
-    sys.argv[1:1] = ["compare"]
-    entry(prog_name="lmpc")

@@ -1,7 +1,7 @@
 """The simulated vehicle on the UDP link (software in the loop): ``lmpc sitl``.
 
 :func:`serve` runs the plant of a configuration (the nonlinear simulator of
-:mod:`lmpc_cli.plants.sim` for the Flying Platform, the linear model (29)
+:mod:`lmpc_cli.vehicles.flying_platform.sim` for the Flying Platform, the linear model (29)
 otherwise) in real time and speaks the wire protocol of ``docs/protocol.md``
 (:mod:`lmpc_cli.plants.link`) like a vehicle would:
 
@@ -28,7 +28,7 @@ otherwise) in real time and speaks the wire protocol of ``docs/protocol.md``
 
 It stops cleanly on SIGINT/SIGTERM (when run in the main thread), when
 ``stop_event`` is set or after ``duration`` s, and returns its statistics.
-``python -m lmpc_cli.sitl --config C --port P`` is ``lmpc sitl`` by another name.
+``python -m lmpc_cli sitl --config C --port P`` is ``lmpc sitl`` by another name.
 """
 
 from __future__ import annotations
@@ -49,11 +49,12 @@ from typing import Callable
 
 import numpy as np
 
+from . import vehicles
 from .config import ExperimentConfig
 from .errors import ConfigError, RunTimeFailure
+from .metrics import median_p99
 from .plants import link
 from .plants.link import FLAG_ARMED, FLAG_FAILSAFE, MsgType, SequenceFilter
-from .plants.linear import LinearPlant
 
 WAITING, READY, ARMED, FAILSAFE = "waiting", "ready", "armed", "failsafe"
 
@@ -61,84 +62,10 @@ WAITING, READY, ARMED, FAILSAFE = "waiting", "ready", "armed", "failsafe"
 # ----------------------------------------------------------------------------- plants
 
 
-class _LinearVehicle(LinearPlant):
-    """dx/dt = A x + B sat(u) + G v of a user model, integrated exactly over any interval.
-
-    The commands arrive at arbitrary instants, so the plant is stepped over
-    intervals of any length (its base :class:`lmpc_cli.plants.linear.LinearPlant`
-    steps one fixed Ts). Intervals are whole multiples of :attr:`QUANTUM`; the
-    remainder is carried to the next step, so the plant's time stays within
-    QUANTUM/2 of the sum of the intervals. The transition matrices for up to
-    2 Ts are tabulated at construction (scipy's ``expm`` uses multithreaded
-    BLAS, which starves a real-time loop on a small machine); longer intervals
-    are composed from the table.
-
-    noise_std : float or (n,) measurement noise std, state units;
-    v : (nv,) constant disturbance; seed : noise seed; Ts : period, s (sizes the table).
-    """
-
-    QUANTUM = 1e-4  # s
-
-    def __init__(self, model, noise_std=0.0, v=None, seed: int = 0, Ts: float = 0.01):
-        import scipy.linalg
-
-        super().__init__(model, Ts, noise_std=noise_std, v=v, seed=seed)
-        n, m, nv = model.n, model.m, model.nv
-        M = np.zeros((n + m + nv, n + m + nv))
-        M[:n, :n], M[:n, n:n + m], M[:n, n + m:] = model.A, model.B, model.G
-        self._carry = 0.0
-        # E(q) = expm(M q QUANTUM) for q = 0 .. 2 Ts / QUANTUM, by repeated products of E(1)
-        q_max = max(1, int(math.ceil(2.0 * Ts / self.QUANTUM)))
-        E1 = scipy.linalg.expm(M * self.QUANTUM)
-        self._E = np.empty((q_max + 1,) + M.shape)
-        self._E[0] = np.eye(M.shape[0])
-        for q in range(1, q_max + 1):
-            self._E[q] = self._E[q - 1] @ E1
-
-    def _transition(self, q: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(A_d, B_d, G_d v) over q quanta; longer than the table: composed from its entries."""
-        q_max = self._E.shape[0] - 1
-        E = self._E[min(q, q_max)]
-        rest = q - q_max
-        while rest > 0:
-            E = self._E[min(rest, q_max)] @ E
-            rest -= q_max
-        n, m = self.model.n, self.model.m
-        return E[:n, :n], E[:n, n:n + m], E[:n, n + m:] @ self.v
-
-    def reset(self, x0=None) -> None:
-        super().reset(x0)
-        self._carry = 0.0
-
-    def step(self, u_dev: np.ndarray, dt: float) -> None:
-        """Hold u_dev (m,) over dt s (plus the carried remainder) and integrate exactly."""
-        total = dt + self._carry
-        q = int(round(total / self.QUANTUM))
-        self._carry = total - q * self.QUANTUM
-        if q <= 0:
-            return
-        Ad, Bd, w = self._transition(q)
-        self._u = np.clip(u_dev, self.model.u_min, self.model.u_max)
-        self._x = Ad @ self._x + Bd @ self._u + w
-        self._t += q * self.QUANTUM
-        if not np.all(np.isfinite(self._x)):
-            raise RunTimeFailure("linear plant state became non-finite")
-
-
 def make_vehicle(cfg: ExperimentConfig, seed: int = 0, ideal: bool = False):
-    """The plant the SITL integrates: as :func:`lmpc_cli.fly.make_plant` chooses for ``sim``."""
-    if cfg.model.name == "flying_platform":
-        from . import vehicle
-        from .plants import sim
-
-        # G belongs to the controller's model, not to the vehicle's parameters
-        section = {k: v for k, v in cfg.resolved["model"].items() if k != "G"}
-        params, _ = vehicle.params_from_mapping(section, base_dir=cfg.base_dir)
-        sim_cfg = sim.SimConfig.ideal() if ideal else sim.sim_config_from_mapping(cfg.simulation)[0]
-        return sim.Simulator(params, sim_cfg, seed=seed)
-    sec = cfg.simulation or {}
-    return _LinearVehicle(cfg.model, 0.0 if ideal else sec.get("noise_std", 0.0),
-                          None if ideal else sec.get("disturbance"), seed=seed, Ts=cfg.controller.Ts)
+    """The plant the SITL integrates: the config's vehicle (:func:`lmpc_cli.vehicles.make_plant`,
+    as ``lmpc fly --plant sim``), stepped over the intervals between the commands' arrivals."""
+    return vehicles.make_plant(cfg, cfg.model, cfg.controller.Ts, seed=seed, ideal=ideal)
 
 
 # ----------------------------------------------------------------------------- impairment
@@ -460,6 +387,7 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         for s, h in old.items():
             signal.signal(s, h)
     lat = np.asarray(ep.latency)
+    lat_median, lat_p99 = median_p99(lat)
     return {
         "host": bound[0], "port": int(bound[1]), "n": n, "m": m, "Ts": Ts,
         "ticks": st["ticks"], "overruns": st["overruns"], "states_sent": st["states_sent"],
@@ -469,8 +397,8 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         "session_ends": dict(ep.session_ends), "failsafe_events": ep.failsafe_events,
         "armed_s": ep.armed_s, "mode": ep.mode,
         "latency_count": int(lat.size),
-        "latency_median_s": float(np.median(lat)) if lat.size else None,
-        "latency_p99_s": float(np.percentile(lat, 99)) if lat.size else None,
+        "latency_median_s": lat_median if lat.size else None,
+        "latency_p99_s": lat_p99 if lat.size else None,
         "latency_max_s": float(np.max(lat)) if lat.size else None,
         "duration_s": clock() - t0, "stopped_by": flag["stop"],
         "rt_priority": rt_priority if old_sched is not None else None,
@@ -525,7 +453,7 @@ def spawn(config, *args: str, timeout: float = 30.0, **popen) -> tuple[subproces
     RunTimeFailure
         When it does not listen within ``timeout`` s, with what it wrote to stderr.
     """
-    p = subprocess.Popen([sys.executable, "-m", "lmpc_cli.sitl", "--config", str(config), "--port", "0", *args],
+    p = subprocess.Popen([sys.executable, "-m", "lmpc_cli", "sitl", "--config", str(config), "--port", "0", *args],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
     seen, end = "", time.monotonic() + timeout
     while "\n" not in seen.partition("listening on udp://")[2]:  # the whole line
@@ -539,13 +467,3 @@ def spawn(config, *args: str, timeout: float = 30.0, **popen) -> tuple[subproces
             raise RunTimeFailure(f"lmpc sitl did not start: {seen.strip()!r}")
     url = next(w for w in seen.split() if w.startswith("udp://"))
     return p, url
-
-
-# ----------------------------------------------------------------------------- __main__
-
-
-if __name__ == "__main__":  # pragma: no cover - ``python -m lmpc_cli.sitl ...`` is ``lmpc sitl ...``
-    from .cli import entry
-
-    sys.argv[1:1] = ["sitl"]
-    entry(prog_name="lmpc")

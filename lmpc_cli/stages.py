@@ -11,15 +11,24 @@ import contextlib
 import hashlib
 import json
 import os
+import tempfile
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import yaml
 
 from . import artifacts as art
+from . import learn
+from .artifacts import trial_dirs
 from .config import ExperimentConfig, load_config, load_config_text
 from .errors import ArtifactError, ConfigError, LmpcError
+from .fly import FlyOptions, fly, parse_hold, tracking_errors
+from .generate import generate, plan_intervals, sample_plan
+from .metrics import median_p99
+from .models import discretize
+from .plots import plot_report
+from .problem import dynamics_matrices
+from .realtime import fly_udp
 
 Progress = Callable[[int, int], None] | None
 
@@ -44,8 +53,6 @@ def trajectory_key(cfg: ExperimentConfig, K: int) -> str:
 def run_generate(config: str | Path, out: str | Path, disturbance: str | Path | None = None,
                  progress: Progress = None) -> art.Plan:
     """``lmpc generate``: Section III, (40) with a learned disturbance."""
-    from .generate import generate
-
     art.check_output(out, inputs=(config, disturbance))
     cfg = load_config(config)
     learned = art.read_learned(disturbance) if disturbance is not None else None
@@ -67,13 +74,9 @@ def run_generate(config: str | Path, out: str | Path, disturbance: str | Path | 
 
 
 def _plan_length(cfg: ExperimentConfig) -> int:
-    import math
-
-    from .trajectories import desired_from_mapping
-
-    d = desired_from_mapping(cfg.trajectory, cfg.model.state_names, base_dir=cfg.base_dir, source=cfg.source)
-    N = max(int(math.ceil(d.duration / cfg.generation.T - 1e-9)), 1)
-    return N * int(round(cfg.generation.T / cfg.controller.Ts))
+    """K, the samples of the plan ``cfg`` describes (:func:`lmpc_cli.generate.plan_intervals`)."""
+    d = cfg.trajectory.desired(cfg.model.state_names, source=cfg.source)
+    return plan_intervals(d.duration, cfg.generation.T) * int(round(cfg.generation.T / cfg.controller.Ts))
 
 
 # ----------------------------------------------------------------------------- fly
@@ -82,12 +85,21 @@ def _plan_length(cfg: ExperimentConfig) -> int:
 #: largest seed and trial number a flight log records (an HDF5 int64 attribute)
 MAX_SEED = 2**63 - 1
 
+#: a flight's default noise seed is SEED_PER_TRIAL x the config's seed + the trial number
+SEED_PER_TRIAL = 1000
+
 
 def check_count(value, name: str, low: int, high: int = MAX_SEED) -> int:
     """An integer option (``--seed``, ``--trial``) in [low, high], else a ConfigError naming it."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= int(value) <= high:
         raise ConfigError(f"{name}: expected an integer from {low} to {high}, got {value!r}")
     return int(value)
+
+
+def flight_seed(cfg: ExperimentConfig, trial: int) -> int:
+    """The default seed of trial ``trial``'s flight: 1000 x the config's seed + trial (``lmpc fly``
+    without ``--seed``, ``lmpc compare``: the same seeds for every controller)."""
+    return check_count(SEED_PER_TRIAL * cfg.seed + trial, "--seed (1000 seed + trial)", 0)
 
 
 def aborted_path(out: str | Path) -> Path:
@@ -109,9 +121,6 @@ def check_plan(plan: art.Plan, path: str | Path) -> None:
     plan/t (x(t) = (I_n kron tau(t - jT))^T eta_x[j] + x_b[j]), to :data:`PLAN_TOL` of their size.
     An edited basis (s, lambda), edited coefficients or samples fail one of these.
     """
-    from .generate import sample_plan
-    from .problem import dynamics_matrices
-
     ratio = plan.T / plan.Ts
     steps = int(round(ratio))
     if steps < 1 or abs(ratio - steps) > 1e-9 * ratio:
@@ -155,8 +164,6 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
     instead of to ``out``, and a file at ``out`` is removed: ``out`` then only ever holds
     a completed flight of this plan (``make trials`` relies on that).
     """
-    from .fly import FlyOptions, fly, parse_hold
-
     hold_opt = parse_hold(hold) if hold is not None else None
     if hold_opt is not None and plant.startswith("udp://"):
         raise ConfigError("--hold: fault injection is for the in-process plants (sim, linear), not udp://")
@@ -182,13 +189,11 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
     if not np.isclose(cfg.controller.Ts, plan.Ts):
         raise ArtifactError(f"{plan_path}: plan made for Ts={plan.Ts:g}, the configuration has "
                             f"Ts={cfg.controller.Ts:g}")
-    seed = check_count(cfg.seed * 1000 + trial, "--seed (1000 seed + trial)", 0) if seed is None else seed
+    seed = flight_seed(cfg, trial) if seed is None else seed
     opts = FlyOptions(plant=plant, controller=controller, solver=solver, seed=seed, trial=trial, ideal=ideal,
                       hold=hold_opt)
     sha = art.sha256(plan_path)
     if plant.startswith("udp://"):
-        from .realtime import fly_udp
-
         flight = fly_udp(plan, sha, cfg, opts, plant, progress=progress, rt_priority=rt_priority,
                          handshake_timeout_s=handshake_timeout_s)
     else:
@@ -207,8 +212,6 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
 
 def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None = None) -> art.Learned:
     """``lmpc learn``: Algorithm 1, the Kalman filter (33)-(36) and the fit (37)-(39)."""
-    from . import learn
-
     art.check_output(out, inputs=(flight_path, prior))
     fl = art.read_flight(flight_path)
     if fl.model is None:
@@ -220,7 +223,7 @@ def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None
     model, Ts, K = fl.model, cfg.controller.Ts, fl.t.size
     key = trajectory_key(cfg, K)
     flight_sha = art.sha256(flight_path)
-    Ad, Bd, Gd = learn.discretize(model.A, model.B, model.G, Ts)
+    Ad, Bd, Gd = discretize(model.A, model.B, model.G, Ts)
     lc = cfg.learning
     if prior is not None:
         pr = art.read_learned(prior)
@@ -259,20 +262,8 @@ def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None
 # ----------------------------------------------------------------------------- report
 
 
-def trial_dirs(run_dir: Path) -> list[tuple[int, Path]]:
-    """The ``trial_K`` folders of a run, sorted by K."""
-    out = []
-    for p in run_dir.glob("trial_*"):
-        if p.is_dir() and p.name[6:].isdigit():
-            out.append((int(p.name[6:]), p))
-    return sorted(out)
-
-
 def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
     """``lmpc report``: summary.json, summary.md and the figures of a trial loop."""
-    from .fly import tracking_errors
-    from .plots import plot_report
-
     run_dir = Path(run_dir)
     for name in ("summary.json", "summary.md"):
         art.check_output(run_dir / name)
@@ -297,12 +288,13 @@ def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
             continue
         plan = art.read_plan(ppath)
         err = tracking_errors(fl, plan)
+        solve_median, solve_p99 = median_p99(fl.solve_s)
         rows.append({
             "trial": k, "status": fl.status,
             "rms_xy_mm": 1e3 * err.get("rms_des_m", np.nan), "max_xy_mm": 1e3 * err.get("max_des_m", np.nan),
             "rms_xy_vs_plan_mm": 1e3 * err["rms_ref_m"],
-            "solve_median_us": 1e6 * float(np.median(fl.solve_s)),
-            "solve_p99_us": 1e6 * float(np.percentile(fl.solve_s, 99)),
+            "solve_median_us": 1e6 * solve_median,
+            "solve_p99_us": 1e6 * solve_p99,
             "step_median_us": 1e6 * float(np.median(fl.step_s)),
             "nonconverged": fl.n_nonconverged,
             "plan_fit_rms_xy_mm": 1e3 * float(plan.stats.get("rms_xy_task_m", np.nan)),
@@ -321,8 +313,6 @@ def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
         summary["figures"] = [str(p) for p in plot_report(run_dir, run_dir, pdf=pdf)]
         return summary
     # a half-finished loop: draw the trials in the table only (links to them in a scratch folder)
-    import tempfile
-
     with tempfile.TemporaryDirectory(prefix="lmpc_report_") as tmp:
         for r in rows:
             d = Path(tmp) / f"trial_{r['trial']}"
@@ -366,13 +356,12 @@ def describe(path: str | Path) -> dict:
         return out
     if schema == art.FLIGHT:
         fl = art.read_flight(path)
-        from .fly import tracking_errors
-
+        solve_median, solve_p99 = median_p99(fl.solve_s)
         out = {"schema": schema, "status": fl.status, "status_reason": fl.status_reason, "trial": fl.trial,
                "seed": fl.seed, "solver": fl.solver, "plant": fl.plant, "K": fl.t.size,
                "nonconverged": fl.n_nonconverged,
-               "solve_median_us": 1e6 * float(np.median(fl.solve_s)) if fl.t.size else None,
-               "solve_p99_us": 1e6 * float(np.percentile(fl.solve_s, 99)) if fl.t.size else None,
+               "solve_median_us": 1e6 * solve_median if fl.t.size else None,
+               "solve_p99_us": 1e6 * solve_p99 if fl.t.size else None,
                "step_median_us": 1e6 * float(np.median(fl.step_s)) if fl.t.size else None,
                "iterations_median": float(np.median(fl.iterations)) if fl.t.size else None,
                "iterations_max": int(np.max(fl.iterations)) if fl.t.size else None}
@@ -386,7 +375,3 @@ def describe(path: str | Path) -> dict:
                 "N_v": lr.eta_v.shape[0], "nv": lr.G.shape[1],
                 "v_mean_abs_max": float(np.max(np.abs(lr.v_mean)))}
     raise ArtifactError(f"{path}: unknown schema {schema!r}")
-
-
-def dump_yaml(d: dict) -> str:
-    return yaml.safe_dump(d, sort_keys=False)

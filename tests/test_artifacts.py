@@ -10,12 +10,12 @@ from lmpc_cli import artifacts as art
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ArtifactError
 from lmpc_cli.generate import generate
-from tests.conftest import write_config
+from tests.helpers import write_config
 
 
 @pytest.fixture(scope="module")
 def small_plan(tmp_path_factory):
-    from tests.conftest import CONFIGS
+    from tests.helpers import CONFIGS
 
     tmp = tmp_path_factory.mktemp("plan")
     cfg = load_config(write_config(tmp, CONFIGS / "circle.yaml",

@@ -27,7 +27,7 @@ from lmpc_cli.fly import FlyOptions, fly
 from lmpc_cli.generate import generate
 from lmpc_cli.learn import discretize
 from lmpc_cli.track import Tracker
-from tests.conftest import CONFIGS
+from tests.helpers import CONFIGS
 
 SHORT = {"kind": "circle", "diameter": 0.2, "period": 1.0, "lead_in": 0.3, "lead_out": 0.3}
 

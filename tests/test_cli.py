@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from lmpc_cli import __version__
 from lmpc_cli import artifacts as art
 from lmpc_cli.cli import app
-from tests.conftest import write_config
+from tests.helpers import write_config
 
 runner = CliRunner()
 
@@ -180,10 +180,12 @@ def test_compare_refuses_bad_options_before_flying(tmp_path, args, message):
 
 
 def test_module_entry_points_are_the_cli(tmp_path):
-    """``python -m lmpc_cli.compare`` / ``lmpc_cli.sitl`` run ``lmpc compare`` / ``lmpc sitl``."""
+    """``python -m lmpc_cli compare`` / ``sitl`` run ``lmpc compare`` / ``lmpc sitl`` (the package's
+    ``__main__``, which :func:`lmpc_cli.sitl.spawn` uses)."""
     import subprocess
     import sys
 
-    for module, cmd in (("lmpc_cli.compare", "compare"), ("lmpc_cli.sitl", "sitl")):
-        r = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=60)
+    for cmd in ("compare", "sitl"):
+        r = subprocess.run([sys.executable, "-m", "lmpc_cli", cmd, "--help"], capture_output=True, text=True,
+                           timeout=60)
         assert r.returncode == 0 and f"Usage: lmpc {cmd} " in r.stdout, r.stdout + r.stderr

@@ -6,7 +6,7 @@ import yaml
 
 from lmpc_cli.config import PAPER_Q, PAPER_R, load_config, load_config_text
 from lmpc_cli.errors import ConfigError
-from tests.conftest import CONFIGS, write_config
+from tests.helpers import CONFIGS, write_config
 
 
 def test_circle_config_is_the_paper(circle_config):

@@ -9,12 +9,12 @@ from lmpc_cli import artifacts as art
 from lmpc_cli.config import load_config
 from lmpc_cli.fly import FlyOptions, fly, tracking_errors
 from lmpc_cli.generate import generate
-from tests.conftest import write_config
+from tests.helpers import write_config
 
 
 @pytest.fixture(scope="module")
 def short(tmp_path_factory):
-    from tests.conftest import CONFIGS
+    from tests.helpers import CONFIGS
 
     tmp = tmp_path_factory.mktemp("fly")
     cfg = load_config(write_config(tmp, CONFIGS / "circle.yaml",

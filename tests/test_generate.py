@@ -11,12 +11,12 @@ from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError, InfeasibleError
 from lmpc_cli.generate import generate, sample_plan, verify_plan
 from lmpc_cli.problem import dynamics_matrices
-from tests.conftest import write_config
+from tests.helpers import write_config
 
 
 @pytest.fixture(scope="module")
 def circle_plan():
-    from tests.conftest import CONFIGS
+    from tests.helpers import CONFIGS
 
     return generate(load_config(CONFIGS / "circle.yaml"))
 

@@ -36,7 +36,7 @@ from lmpc_cli import safe_yaml
 from lmpc_cli.cli import app
 from lmpc_cli.errors import ArtifactError, ConfigError, LmpcError
 from lmpc_cli.models import make_model
-from tests.conftest import CONFIGS, ROOT
+from tests.helpers import CONFIGS, ROOT
 
 runner = CliRunner()
 LMPC = Path(sys.executable).with_name("lmpc")
@@ -565,7 +565,7 @@ def test_outputs_follow_the_umask(tmp_path, umask):
 @pytest.fixture
 def cli_inputs(tmp_path, base) -> dict:
     """A config, a plan, a flight and an estimate as inputs of the stages; plus links to them."""
-    from tests.conftest import write_config
+    from tests.helpers import write_config
 
     d = {"cfg": write_config(tmp_path, CONFIGS / "circle.yaml")}
     for kind in ("plan", "flight", "learned"):

@@ -3,7 +3,7 @@
 Layers: pure packing and validation (round trips, every rejection reason,
 property-based fuzzing with hypothesis); the sequence filter; the sockets
 of each side in-process; then flights of a short circle (2 s circle, 0.5 s
-lead-in and lead-out) through the link against ``python -m lmpc_cli.sitl``
+lead-in and lead-out) through the link against ``python -m lmpc_cli sitl``
 in a separate process. Every socket is on 127.0.0.1; every wait is bounded.
 
 Timing on the shared 2-core test machine is noisy: its host stalls the
@@ -53,7 +53,7 @@ from lmpc_cli.plants import link
 from lmpc_cli.plants.link import (FLAG_ARMED, FLAG_FAILSAFE, HEADER_SIZE, REJECT_REASONS, MsgType,
                                   SequenceFilter, UdpVehicle, pack, pack_command, pack_heartbeat,
                                   pack_state, unpack)
-from tests.conftest import CONFIGS, write_config
+from tests.helpers import CONFIGS, write_config
 
 #: Real-time flights over loopback sockets: on a shared machine a process can be
 #: descheduled for tens of milliseconds, long enough to trip the safety timeouts. These
@@ -397,9 +397,9 @@ def test_impairment_is_seeded_and_has_the_asked_statistics():
 
 
 def test_sitl_process_reports_bad_options_in_one_line(short):
-    """``python -m lmpc_cli.sitl`` is ``lmpc sitl``: a bad option is one error line, exit 2."""
+    """``python -m lmpc_cli sitl`` is ``lmpc sitl``: a bad option is one error line, exit 2."""
     path, _, _ = short
-    r = subprocess.run([sys.executable, "-m", "lmpc_cli.sitl", "--config", str(path), "--port", "0",
+    r = subprocess.run([sys.executable, "-m", "lmpc_cli", "sitl", "--config", str(path), "--port", "0",
                         "--loss", "2"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stdout == "", (r.returncode, r.stdout, r.stderr)
     assert r.stderr.startswith("error: lmpc sitl: ") and "--loss" in r.stderr, r.stderr

@@ -16,7 +16,7 @@ from lmpc_cli import generate as gen
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.trajectories import Desired
-from tests.conftest import CONFIGS, write_config
+from tests.helpers import CONFIGS, write_config
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ from lmpc_cli import basis, estimate
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.generate import generate
 from lmpc_cli.track import Tracker, pad_coefficients
-from tests.conftest import circle_variant
+from tests.helpers import circle_variant
 
 
 @pytest.fixture(scope="module")

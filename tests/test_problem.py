@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lmpc_cli import basis, problem
-from lmpc_cli.bench import Q_PAPER, R_PAPER
+from tests.helpers import Q_PAPER, R_PAPER
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.models import make_model
 

@@ -39,7 +39,7 @@ from lmpc_cli.config import load_config, load_config_text
 from lmpc_cli.errors import ArtifactError, ConfigError, LmpcError
 from lmpc_cli.fly import FlyOptions, fly
 from lmpc_cli.generate import generate
-from tests.conftest import CONFIGS, ROOT, write_config
+from tests.helpers import CONFIGS, ROOT, write_config
 
 runner = CliRunner()
 LMPC = [sys.executable, "-c", "from lmpc_cli.cli import entry; entry()"]

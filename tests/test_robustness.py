@@ -130,7 +130,7 @@ def long_plan(tmp_path_factory):
     import subprocess
     import sys
 
-    from tests.conftest import CONFIGS, write_config
+    from tests.helpers import CONFIGS, write_config
 
     tmp = tmp_path_factory.mktemp("long")
     cfg = write_config(tmp, CONFIGS / "circle.yaml", trajectory={"kind": "circle", "period": 60.0,

@@ -25,7 +25,7 @@ from lmpc_cli.plants.linear import LinearPlant
 from lmpc_cli.plants.sim import SimConfig, Simulator
 from lmpc_cli.track import pad_coefficients
 from lmpc_cli.vehicle import default_params
-from tests.conftest import CONFIGS, write_config
+from tests.helpers import CONFIGS, write_config
 
 #: the paper's online law (Section IV): the plan's basis and the Gauss-Laguerre instants
 PAPER_LAW = {"s": 5, "t_constraints": "gauss-laguerre"}

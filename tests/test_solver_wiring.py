@@ -27,7 +27,8 @@ import pytest
 import scipy.linalg
 
 from lmpc_cli import basis, problem
-from lmpc_cli.bench import Q_PAPER, R_PAPER, _STATE_SCALE
+from lmpc_cli.bench import _STATE_SCALE
+from tests.helpers import Q_PAPER, R_PAPER
 from lmpc_cli.solvers.gfdg import GFDGSolver
 
 TOL = 1e-6  # the solver's default tolerance

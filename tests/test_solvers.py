@@ -14,7 +14,8 @@ import pytest
 import scipy.linalg
 
 from lmpc_cli import basis, problem
-from lmpc_cli.bench import Q_PAPER, R_PAPER, _STATE_SCALE
+from lmpc_cli.bench import _STATE_SCALE
+from tests.helpers import Q_PAPER, R_PAPER
 from lmpc_cli.errors import ConfigError, RunTimeFailure
 from lmpc_cli.models import make_model
 from lmpc_cli.solvers import make_solver
@@ -107,7 +108,7 @@ def test_fallback_without_numba_runs():
         sys.modules["numba"] = None
         import numpy as np
         from lmpc_cli import problem, vehicle
-        from lmpc_cli.bench import Q_PAPER, R_PAPER
+        from tests.helpers import Q_PAPER, R_PAPER
         from lmpc_cli.solvers import gfdg
         qp = problem.build(vehicle.default_model(), problem.make_basis(5, 5.0), Q_PAPER, R_PAPER)
         s = gfdg.GFDGSolver(qp)

@@ -10,7 +10,7 @@ import numpy as np
 from lmpc_cli import artifacts as art
 from lmpc_cli.fly import tracking_errors
 from lmpc_cli.stages import run_fly, run_generate, run_learn
-from tests.conftest import write_config
+from tests.helpers import write_config
 
 
 def _loop(tmp_path, config, trials, unlearned=False):

@@ -30,7 +30,7 @@ from lmpc_cli import artifacts as art
 from lmpc_cli import basis
 from lmpc_cli.generate import generate
 from lmpc_cli.trajectories import desired_from_mapping
-from tests.conftest import circle_variant
+from tests.helpers import circle_variant
 
 
 @pytest.fixture(scope="module")

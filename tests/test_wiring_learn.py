@@ -28,7 +28,7 @@ import scipy.linalg
 from lmpc_cli import artifacts as art
 from lmpc_cli import basis, learn, stages
 from lmpc_cli.config import load_config
-from tests.conftest import CONFIGS
+from tests.helpers import CONFIGS
 
 K = 150  # 1.5 s at 100 Hz: two pieces of T_v = 1 s, the second one 0.5 s long
 

@@ -35,7 +35,7 @@ from lmpc_cli import basis
 from lmpc_cli.baselines import make_controller
 from lmpc_cli.generate import generate
 from lmpc_cli.track import Tracker
-from tests.conftest import circle_variant
+from tests.helpers import circle_variant
 
 @pytest.fixture(scope="module")
 def cfg(tmp_path_factory):

@@ -4,7 +4,7 @@ import pytest
 
 from lmpc_cli import safe_yaml
 from lmpc_cli.config import load_config_text
-from tests.conftest import CONFIGS
+from tests.helpers import CONFIGS
 
 
 @pytest.mark.parametrize("text, value", [("15e-3", 0.015), ("1E6", 1e6), ("-2e+3", -2000.0), ("+3e0", 3.0),

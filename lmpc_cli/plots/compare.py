@@ -7,13 +7,12 @@ import re
 from pathlib import Path
 from typing import Any, Mapping
 
-from matplotlib import rc_context
 
 from ..artifacts import Flight, Plan, read_flight, read_plan
 from ..errors import ArtifactError
 from ..fly import tracking_errors
-from .style import (DESIRED, DOUBLE, PALETTE, SINGLE, STYLE, legend_above, make_outdir, mark_start, new_figure,
-                    save, set_xy_axes, xy_index, xy_scale)
+from .style import (DESIRED, DOUBLE, PALETTE, SINGLE, legend_above, make_outdir, mark_start, new_figure,
+                    save, set_xy_axes, style_context, xy_index, xy_scale)
 
 
 def plot_compare(results: Mapping[str, Mapping[str, Any]], outdir: str | os.PathLike,
@@ -64,7 +63,7 @@ def plot_compare(results: Mapping[str, Mapping[str, Any]], outdir: str | os.Path
         raise ArtifactError("plot_compare: the model has no states named 'x' and 'y'")
     ix, iy = ij
     paths = {key: fl.x_flown[:, [ix, iy]] for key, fl in flights.items()}
-    with rc_context(STYLE):
+    with style_context():
         ncol = min(len(ks), 2)
         nrow = -(-len(ks) // ncol)
         fig = new_figure(SINGLE if ncol == 1 else DOUBLE, (0.75 + 0.25 * len(results) + 2.9) * nrow)

@@ -7,19 +7,20 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-from matplotlib import rc_context
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
 
 from ..artifacts import Flight, read_flight, read_plan
 from ..errors import ArtifactError
 from .inputs import inputs_figure
-from .style import (BLUE, DASH, DESIRED, DOUBLE, PALETTE, SINGLE, SKY, STYLE, VERMILLION, display,
-                    label_time_axes, legend_above, make_outdir, mark_direction, mark_start, names_of,
-                    new_figure, panel_grid, pretty, save, set_xy_axes, xy_index, xy_scale)
+from .style import (BLUE, DASH, DESIRED, DOUBLE, PALETTE, SINGLE, SKY, VERMILLION, display,
+                    label_time_axes, legend_above, line_handle, make_outdir, mark_direction, mark_start,
+                    names_of, new_figure, panel_grid, pretty, save, set_xy_axes, style_context, xy_index,
+                    xy_scale)
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 _STATE_GROUPS = (
@@ -83,7 +84,7 @@ def plot_flight(flight_path: str | os.PathLike, outdir: str | os.PathLike,
     out = make_outdir(outdir)
     flown = "flown (true)" if fl.x_true is not None else "flown (estimate)"
     written: list[Path] = []
-    with rc_context(STYLE):
+    with style_context():
         ij = xy_index(names.states)
         if ij is not None:
             ix, iy = ij
@@ -134,7 +135,7 @@ def _states_figure(fl: Flight, names: Sequence[str], units: Sequence[str], flown
         ylabel = title if len(idx) > 1 else pretty(names[idx[0]])
         ax.set_ylabel(f"{ylabel} ({du})" if du else ylabel)
     label_time_axes(fig, axes, len(groups), fl.t)
-    handles = [Line2D([], [], color="0.3", lw=0.9), Line2D([], [], color="0.3", lw=0.8, ls=DASH)]
+    handles = [line_handle(color="0.3", lw=0.9), line_handle(color="0.3", lw=0.8, ls=DASH)]
     labels = [flown, "reference (plan)"]
     fig.legend(handles, labels, loc="outside upper center", ncol=len(handles))
     return fig

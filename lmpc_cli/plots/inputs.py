@@ -8,13 +8,15 @@ by component, one panel each.
 from __future__ import annotations
 
 import re
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
 
-from .style import BOUND, DASH, PALETTE, axis_label, label_time_axes, legend_above, panel_grid, pretty
+from .style import (BOUND, DASH, PALETTE, axis_label, label_time_axes, legend_above, line_handle, panel_grid,
+                    pretty)
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def _input_groups(names: Sequence[str]) -> list[tuple[str, list[int]]]:
@@ -62,10 +64,10 @@ def inputs_figure(t: np.ndarray, u: np.ndarray, names: Sequence[str], units: Seq
     label_time_axes(fig, axes, len(groups), t)
     handles, labels = [], []
     if u_ref is not None:
-        handles += [Line2D([], [], color="0.3", lw=0.9), Line2D([], [], color="0.3", lw=0.7, ls=DASH)]
+        handles += [line_handle(color="0.3", lw=0.9), line_handle(color="0.3", lw=0.7, ls=DASH)]
         labels += ["applied", "plan"]
     if any_box:
-        handles.append(Line2D([], [], **BOUND))
+        handles.append(line_handle(**BOUND))
         labels.append("bounds (deviation from hover)")
     if handles:
         fig.legend(handles, labels, loc="outside upper center", ncol=len(handles))

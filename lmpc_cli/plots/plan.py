@@ -7,12 +7,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib import rc_context
 
 from ..artifacts import Plan, read_plan
 from .inputs import inputs_figure
-from .style import (BLUE, DESIRED, SINGLE, STYLE, axis_label, display, legend_above, make_outdir,
-                    mark_direction, mark_start, names_of, new_figure, save, set_xy_axes, xy_index, xy_scale)
+from .style import (BLUE, DESIRED, SINGLE, axis_label, display, legend_above, make_outdir,
+                    mark_direction, mark_start, names_of, new_figure, save, set_xy_axes,
+                    style_context, xy_index, xy_scale)
 
 
 def _fig2_states(plan: Plan) -> tuple[int | None, int | None]:
@@ -71,7 +71,7 @@ def plot_plan(plan_path: str | os.PathLike, outdir: str | os.PathLike, pdf: bool
     des_t, des_x = plan.desired_t, plan.desired_x
     out = make_outdir(outdir)
     written: list[Path] = []
-    with rc_context(STYLE):
+    with style_context():
         upper, lower = _fig2_states(plan)
         panels = [i for i in (upper, lower) if i is not None]
         if panels:

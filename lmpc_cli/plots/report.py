@@ -6,20 +6,19 @@ import os
 from pathlib import Path
 
 import numpy as np
-from matplotlib import colormaps, rc_context
-from matplotlib.lines import Line2D
-from matplotlib.patches import Rectangle
 
-from ..artifacts import read_flight, read_plan
+from ..artifacts import read_flight, read_plan, trial_dirs
 from ..errors import ArtifactError
 from ..fly import tracking_errors
-from ..stages import trial_dirs
-from .style import (BLUE, DESIRED, DOUBLE, SINGLE, STYLE, TRIAL_CMAP, VERMILLION, legend_above, make_outdir,
-                    mark_direction, mark_start, new_figure, save, set_xy_axes, xy_index, xy_scale)
+from .style import (BLUE, DESIRED, DOUBLE, SINGLE, TRIAL_CMAP, VERMILLION, legend_above, line_handle,
+                    make_outdir, mark_direction, mark_start, new_figure, save, set_xy_axes, style_context,
+                    xy_index, xy_scale)
 
 
 def _trial_colors(count: int) -> list:
     """Colours of ``count`` trials, light (first) to dark (last)."""
+    from matplotlib import colormaps
+
     cmap = colormaps[TRIAL_CMAP]
     if count == 1:
         return [cmap(0.85)]
@@ -107,8 +106,10 @@ def plot_report(run_dir: str | os.PathLike, outdir: str | os.PathLike | None = N
     paths = [fl.x_flown[:, [ix, iy]] for _, fl in flights]
     errors = [tracking_errors(fl, p if p is not None else first_plan) for (_, fl), p in zip(flights, plans)]
 
+    from matplotlib.patches import Rectangle
+
     written: list[Path] = []
-    with rc_context(STYLE):
+    with style_context():
         des = first_plan.desired_x[:, [ix, iy]]
         scale, du = xy_scale(des, *paths)
         colors = _trial_colors(len(flights))
@@ -138,7 +139,7 @@ def plot_report(run_dir: str | os.PathLike, outdir: str | os.PathLike | None = N
             az.set_title(f"(b) zoom where trial {flights[0][0]} departs most", loc="left")
         else:
             az.set_visible(False)
-        handles = [Line2D([], [], **DESIRED)] + [Line2D([], [], color=c, lw=1.2) for c in colors]
+        handles = [line_handle(**DESIRED)] + [line_handle(color=c, lw=1.2) for c in colors]
         labels = ["desired"] + [
             f"trial {k}" + ("" if fl.status in ("", "completed") else f" ({fl.status})") for k, fl in flights]
         fig.legend(handles, labels, loc="outside upper center", ncol=min(len(labels), 8), handlelength=2.0)

@@ -20,15 +20,16 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple, Sequence
 
 import numpy as np
 from cycler import cycler
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from .. import __version__, frames
 from ..models import LinearModel
+
+if TYPE_CHECKING:  # matplotlib itself is imported on first use (it costs ``lmpc --help`` ~0.5 s)
+    from matplotlib.figure import Figure
 
 #: figure widths, in
 SINGLE = 3.5
@@ -169,8 +170,26 @@ def axis_label(name: str, unit: str) -> str:
 # ----------------------------------------------------------------------------
 
 
+def style_context() -> Any:
+    """``matplotlib.rc_context(STYLE)``: every figure is drawn inside it, so that the caller's
+    rcParams are never changed."""
+    import matplotlib
+
+    return matplotlib.rc_context(STYLE)
+
+
+def line_handle(**kw: Any) -> Any:
+    """A legend handle: a line with no data, styled by ``kw``."""
+    from matplotlib.lines import Line2D
+
+    return Line2D([], [], **kw)
+
+
 def new_figure(width: float, height: float) -> Figure:
     """A constrained-layout figure of ``width`` x ``height`` in on an Agg canvas."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)
     fig.get_layout_engine().set(w_pad=0.02, h_pad=0.02, wspace=0.04, hspace=0.04)

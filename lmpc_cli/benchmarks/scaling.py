@@ -1,7 +1,8 @@
 r"""Scaling benchmark: GFDG solve time against the basis size s, dmpc against its horizon N.
 
-One run (:func:`scaling_bench`) on one recorded closed-loop state trajectory:
-the paper's circle (``configs/circle.yaml``) flown by pmpc (s = 5, GFDG) on the
+``lmpc bench --scaling`` (``--quick``: :data:`QUICK`, a smaller run). One run
+(:func:`scaling_bench`) on one recorded closed-loop state trajectory: the paper's
+circle (``configs/circle.yaml``, shipped with the package as :data:`DEFAULT_CONFIG`) flown by pmpc (s = 5, GFDG) on the
 simulated vehicle with its default disturbances and the given seed. Every
 solver configuration then solves its own problem along that same sequence of
 state estimates, in order, warm started as in flight (the Tracker's shifted
@@ -12,7 +13,7 @@ path), so all timings see the same states and the same saturation episodes.
   otherwise), a :class:`lmpc_cli.track.Tracker`, all K steps replayed ``reps``
   times; per step the fastest of the replays (removes other processes' noise
   on a shared machine), then median and p99 over the steps.
-- dmpc, for each horizon N: :class:`lmpc_cli.baselines.DMPC` through cvxpy +
+- dmpc, for each horizon N: :class:`lmpc_cli.controllers.dmpc.DMPC` through cvxpy +
   OSQP and OSQP directly, on the first ``dmpc_steps`` steps (default 425: the
   1 s hover lead-in with its disturbance transient and 3.25 s of the circle),
   once; GFDG's median and p99 over the same steps are reported beside its
@@ -24,8 +25,6 @@ log(s) (GFDG), log(N) (dmpc), and against log(decision variables) for both.
 
 from __future__ import annotations
 
-import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -33,13 +32,25 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .errors import ConfigError, LmpcError
+from .. import __version__
+from ..config import load_config, write_config_variant
+from ..controllers import decision_variables
+from ..controllers.dmpc import DMPC
+from ..errors import ConfigError, LmpcError
+from ..fly import FlyOptions, fly, tracking_errors
+from ..generate import generate
+from ..metrics import median_p99
+from ..track import Tracker
 
 Progress = Callable[[int, int], None] | None
 
-#: the paper's experiment, next to the package
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "circle.yaml"
+#: the paper's experiment: ``configs/circle.yaml`` and its vehicle file, package data of
+#: ``lmpc_cli.benchmarks`` (links to configs/ in the repository, copies in a wheel)
+DEFAULT_CONFIG = Path(__file__).with_name("circle.yaml")
 DEFAULT_HORIZONS = (25, 50, 75, 100, 125, 150, 200)
+
+#: ``lmpc bench --scaling --quick``: two basis sizes, two horizons, one replay, 100 dmpc steps
+QUICK = {"s_values": (4, 5), "horizons": (25, 50), "reps": 1, "dmpc_steps": 100}
 
 
 def _slope(x: Sequence[float], y: Sequence[float]) -> float:
@@ -86,21 +97,13 @@ def scaling_bench(s_values: Sequence[int] = range(3, 11), horizons: Sequence[int
     config : the experiment config (default: the paper's circle)
     reps : in-order replays per GFDG configuration (the fastest per step is kept)
     dmpc_steps : steps of the trajectory replayed for dmpc (None: all)
-    dmpc_backends : ``"cvxpy"`` and/or ``"osqp"`` (see :class:`lmpc_cli.baselines.DMPC`)
+    dmpc_backends : ``"cvxpy"`` and/or ``"osqp"`` (see :class:`lmpc_cli.controllers.dmpc.DMPC`)
 
     Returns
     -------
     dict with ``gfdg`` (rows per s), ``dmpc`` (rows per backend and N), the
     fitted slopes, and the recording flight's facts; all times in us.
     """
-    from . import __version__
-    from .baselines import DMPC, decision_variables
-    from .config import write_config_variant
-    from .config import load_config
-    from .fly import FlyOptions, fly, tracking_errors
-    from .generate import generate
-    from .track import Tracker
-
     s_values = [int(s) for s in s_values]
     horizons = [int(N) for N in horizons]
     if not s_values and not horizons:
@@ -152,10 +155,12 @@ def scaling_bench(s_values: Sequence[int] = range(3, 11), horizons: Sequence[int
             best, iters, nonconv = _replay(tr, X, K, reps)
             sz = decision_variables(tr)
             win = best[:K if dmpc_steps is None else min(int(dmpc_steps), K)]
-            gfdg_rows.append({"s": s, **sz, "median_us": 1e6 * float(np.median(best)),
-                              "median_window_us": 1e6 * float(np.median(win)),
-                              "p99_window_us": 1e6 * float(np.percentile(win, 99)),
-                              "p99_us": 1e6 * float(np.percentile(best, 99)),
+            median, p99 = median_p99(best)
+            median_win, p99_win = median_p99(win)
+            gfdg_rows.append({"s": s, **sz, "median_us": 1e6 * median,
+                              "median_window_us": 1e6 * median_win,
+                              "p99_window_us": 1e6 * p99_win,
+                              "p99_us": 1e6 * p99,
                               "max_us": 1e6 * float(np.max(best)),
                               "iterations_median": float(np.median(iters)), "iterations_max": int(np.max(iters)),
                               "nonconverged": int(nonconv)})
@@ -168,8 +173,9 @@ def scaling_bench(s_values: Sequence[int] = range(3, 11), horizons: Sequence[int
             d = DMPC(plan0, c.Q, c.R, horizon=N, backend=backend)
             t, iters, nonconv = _replay(d, X, steps, 1)
             it_ok = iters[iters > 0]
+            median, p99 = median_p99(t)
             dmpc_rows.append({"backend": backend, "N": N, **decision_variables(d),
-                              "median_us": 1e6 * float(np.median(t)), "p99_us": 1e6 * float(np.percentile(t, 99)),
+                              "median_us": 1e6 * median, "p99_us": 1e6 * p99,
                               "max_us": 1e6 * float(np.max(t)),
                               "iterations_median": float(np.median(it_ok)) if it_ok.size else 0.0,
                               "iterations_max": int(np.max(iters)), "nonconverged": int(nonconv)})
@@ -260,42 +266,3 @@ def plot_scaling(result: dict, path: str | Path) -> Path:
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return path
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m lmpc_cli.scaling [--out DIR] [--s 3..10] [--horizons 25,50,...]``."""
-    p = argparse.ArgumentParser(prog="python -m lmpc_cli.scaling", description=__doc__.split("\n")[0])
-    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
-    p.add_argument("--out", type=Path, default=None, help="write scaling.json, scaling.md and scaling.png here")
-    p.add_argument("--s", default="3-10", help="range a-b or comma list of basis sizes")
-    p.add_argument("--horizons", default=",".join(map(str, DEFAULT_HORIZONS)))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--reps", type=int, default=3)
-    p.add_argument("--dmpc-steps", type=int, default=425)
-    p.add_argument("--backends", default="cvxpy,osqp")
-    a = p.parse_args(argv)
-    if "-" in a.s:
-        lo, hi = (int(v) for v in a.s.split("-"))
-        s_values = list(range(lo, hi + 1))
-    else:
-        s_values = [int(v) for v in a.s.split(",") if v]
-    horizons = [int(v) for v in a.horizons.split(",") if v]
-    try:
-        res = scaling_bench(s_values, horizons, seed=a.seed, config=a.config, reps=a.reps,
-                            dmpc_steps=a.dmpc_steps, dmpc_backends=[b for b in a.backends.split(",") if b],
-                            progress=lambda d, t: print(f"  {d}/{t}", flush=True))
-    except LmpcError as exc:
-        print(f"error: {exc}")
-        return 2
-    text = format_scaling(res)
-    print(text)
-    if a.out is not None:
-        a.out.mkdir(parents=True, exist_ok=True)
-        (a.out / "scaling.json").write_text(json.dumps(res, indent=2) + "\n")
-        (a.out / "scaling.md").write_text(text)
-        print(f"figure: {plot_scaling(res, a.out / 'scaling.png')}")
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

@@ -1,0 +1,1 @@
+../../configs/flying_platform.yaml

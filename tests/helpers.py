@@ -1,0 +1,32 @@
+"""Helpers the test modules import (``from tests.helpers import ...``); the fixtures built on
+them are in conftest.py, which pytest loads itself and no module imports."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lmpc_cli.config import load_config, write_config_variant
+from lmpc_cli.vehicles.flying_platform import PAPER_Q, PAPER_R
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+
+#: Section VI-C weights of (28), as matrices: where the config takes them from (the Flying
+#: Platform's default weights)
+Q_PAPER = np.diag(PAPER_Q).astype(float)
+R_PAPER = np.diag(PAPER_R)
+
+
+def write_config(tmp_path: Path, base: Path, **sections) -> Path:
+    """A copy of ``base`` with sections changed, in tmp_path, not yet validated (see
+    :func:`lmpc_cli.config.write_config_variant`): error-path tests load it themselves."""
+    return write_config_variant(base, tmp_path / f"{base.stem}_test.yaml", validate=False, **sections)
+
+
+def circle_variant(tmp_dir: Path, period: float, lead_in: float, lead_out: float):
+    """The paper's circle config with a shorter circle (20 cm, ``period`` s) and leads, loaded."""
+    return load_config(write_config(tmp_dir, CONFIGS / "circle.yaml",
+                                    trajectory={"kind": "circle", "diameter": 0.2, "period": period,
+                                                "lead_in": lead_in, "lead_out": lead_out}))
