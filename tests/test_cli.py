@@ -164,6 +164,25 @@ def test_bench_json_structure():
     assert d["accuracy"]["closed_loop_max_rel_cost_diff_vs_cvxpy"] <= 1e-5
 
 
+def test_bench_scaling_quick_honours_quick_and_writes_out(tmp_path):
+    """`lmpc bench --scaling --quick`: the smaller grid (lmpc_cli.benchmarks.scaling.QUICK), on the
+    circle shipped with the package (not configs/ next to it); -o writes the three files."""
+    import json
+
+    from lmpc_cli.benchmarks.scaling import DEFAULT_CONFIG, QUICK
+
+    assert DEFAULT_CONFIG.is_file() and Path(__file__).resolve().parents[1] / "lmpc_cli" in DEFAULT_CONFIG.parents
+    r = run("bench", "--scaling", "--quick", "--json", "-o", tmp_path / "sc")
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output[:r.output.rindex("}") + 1])
+    assert [row["s"] for row in d["gfdg"]] == list(QUICK["s_values"])
+    assert sorted({row["N"] for row in d["dmpc"]}) == list(QUICK["horizons"])
+    assert d["dmpc_steps"] == QUICK["dmpc_steps"] and d["reps"] == QUICK["reps"]
+    assert sorted(p.name for p in (tmp_path / "sc").iterdir()) == ["scaling.json", "scaling.md", "scaling.png"]
+    r = run("bench", "-o", tmp_path / "x")
+    assert one_line_error(r) == "error: --out: only with --scaling"
+
+
 @pytest.mark.parametrize("args, message", [
     (("--trajectory", "{bad"), "--trajectory: not JSON"),
     (("--trajectory", "[1, 2]"), "--trajectory: expected a JSON mapping"),

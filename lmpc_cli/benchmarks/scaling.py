@@ -49,8 +49,8 @@ Progress = Callable[[int, int], None] | None
 DEFAULT_CONFIG = Path(__file__).with_name("circle.yaml")
 DEFAULT_HORIZONS = (25, 50, 75, 100, 125, 150, 200)
 
-#: ``lmpc bench --scaling --quick``: two basis sizes, two horizons, one replay, 100 dmpc steps
-QUICK = {"s_values": (4, 5), "horizons": (25, 50), "reps": 1, "dmpc_steps": 100}
+#: ``lmpc bench --scaling --quick``: two basis sizes, two short horizons, one replay, 30 dmpc steps
+QUICK = {"s_values": (4, 5), "horizons": (10, 20), "reps": 1, "dmpc_steps": 30}
 
 
 def _slope(x: Sequence[float], y: Sequence[float]) -> float:
