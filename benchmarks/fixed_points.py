@@ -35,7 +35,7 @@ from lmpc_cli.baselines import make_controller
 from lmpc_cli.config import load_config, write_config_variant
 from lmpc_cli.fly import FlyOptions, fly
 from lmpc_cli.generate import generate
-from lmpc_cli.learn import discretize
+from lmpc_cli.models import discretize
 
 HOVER = {"kind": "step", "dx": 0.0, "hold": 6.0, "lead_in": 0.0, "lead_out": 0.0}
 

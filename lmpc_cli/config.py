@@ -3,7 +3,10 @@
 A config file has the sections ``model``, ``basis``, ``controller``,
 ``generation``, ``trajectory``, ``learning``, ``simulation``, ``safety`` and a
 top-level ``seed``; every value not given takes the paper's default (Section
-VI-C and Table I). The fully resolved configuration (vehicle parameters
+VI-C and Table I). Each section is parsed here, once, into a typed object; the
+``model`` and ``simulation`` sections by the vehicle ``model.kind`` names
+(:data:`lmpc_cli.vehicles.VEHICLES`), the ``trajectory`` section by
+:func:`lmpc_cli.trajectories.trajectory_from_mapping`. The fully resolved configuration (vehicle parameters
 inlined, paths absolute) is embedded in every artifact as YAML, and
 :func:`load_config_text` reads it back, so a plan carries everything needed to
 fly it.
@@ -19,11 +22,14 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from . import safe_yaml
-from .safe_yaml import brief
+from . import safe_yaml, vehicles
+from .artifacts import write_text_atomic
 from .errors import ConfigError
-from .models import LinearModel, check_laguerre, model_from_mapping
+from .models import LinearModel, check_laguerre
 from .problem import Basis, make_basis
+from .safe_yaml import brief
+from .solvers import SOLVERS
+from .trajectories import Trajectory, trajectory_from_mapping
 from .validate import as_array, nonnegative, positive, weight_matrix
 
 #: Largest number of intervals N generated unless the config allows more
@@ -44,18 +50,13 @@ def online_s_default(plan_s: int) -> int:
     return max(ONLINE_S, int(plan_s))
 
 
-#: Section VI-C of the paper
-PAPER_Q = [200, 200, 30, 10, 10, 10, 40, 40, 10, 10, 10, 5]
-PAPER_R = [1e-3 * v for v in (1.7, 0.85, 15, 1.7, 0.85, 15, 1.7, 0.85, 15)]
-
-
 @dataclasses.dataclass(frozen=True)
 class ControllerConfig:
     """Online tracking MPC, eq. (28).
 
     Ts : controller period, s (the paper: 0.01, 100 Hz)
     Q : (n, n) state weight; R : (m, m) input weight, eq. (28)
-    solver : ``gfdg`` (default), ``cvxpy`` or ``daqp``
+    solver : one of :data:`lmpc_cli.solvers.SOLVERS` (default ``gfdg``)
     tol : solver tolerance (see lmpc_cli.solvers.gfdg)
     max_iter : iteration cap per solve
     s : size of the online basis, at least ``basis.s`` (the plan's s, zero-padded
@@ -165,16 +166,24 @@ def default_state_limits(names: tuple[str, ...], box_min: np.ndarray, box_max: n
 
 @dataclasses.dataclass(frozen=True)
 class ExperimentConfig:
-    """Everything an experiment needs, validated."""
+    """Everything an experiment needs, validated.
+
+    vehicle : the vehicle ``model.kind`` names (:data:`lmpc_cli.vehicles.VEHICLES`)
+    trajectory : the ``trajectory`` section (:class:`lmpc_cli.trajectories.Trajectory`)
+    simulation : the ``simulation`` section, typed by the vehicle (its ``parse_simulation``;
+        e.g. :class:`lmpc_cli.vehicles.flying_platform.sim.SimConfig`)
+    resolved : every section resolved, as plain Python (:meth:`to_yaml`)
+    """
 
     model: LinearModel
+    vehicle: vehicles.Vehicle
     basis: Basis
     controller: ControllerConfig
     generation: GenerationConfig
     learning: LearningConfig
     safety: SafetyConfig
-    trajectory: dict
-    simulation: dict
+    trajectory: Trajectory
+    simulation: Any
     seed: int
     resolved: dict
     source: str
@@ -247,7 +256,7 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
         raise ConfigError(f"unknown section {sorted(unknown)[0]!r}")
     if "model" not in raw:
         raise ConfigError("missing section 'model'")
-    model, model_resolved = model_from_mapping(raw["model"], base_dir=base_dir, where="model")
+    vehicle, model, model_resolved = vehicles.model_from_mapping(raw["model"], base_dir=base_dir, where="model")
     n, m, nv = model.n, model.m, model.nv
 
     bsec = _section(raw, "basis", {"s", "lambda", "t_constraints"})
@@ -256,15 +265,16 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
 
     csec = _section(raw, "controller", {"Ts", "Q", "R", "solver", "tol", "max_iter", "s", "t_constraints",
                                         "offset_free", "offset_free_gain"})
-    is_fp = model.name == "flying_platform"
-    if not is_fp and ("Q" not in csec or "R" not in csec):
+    if vehicle.default_weights is None and ("Q" not in csec or "R" not in csec):
         raise ConfigError("controller: Q and R are required for a user model")
+    Q_default, R_default = vehicle.default_weights or (None, None)
     Ts = positive(csec.get("Ts", 0.01), "controller.Ts")
-    Q = _weights(csec.get("Q", PAPER_Q), model.state_names, "controller.Q", True)
-    R = _weights(csec.get("R", PAPER_R), model.input_names, "controller.R", True)
+    Q = _weights(csec.get("Q", Q_default), model.state_names, "controller.Q", True)
+    R = _weights(csec.get("R", R_default), model.input_names, "controller.R", True)
     solver = csec.get("solver", "gfdg")
-    if solver not in ("gfdg", "cvxpy", "daqp"):
-        raise ConfigError(f"controller.solver: expected 'gfdg', 'cvxpy' or 'daqp', got {solver!r}")
+    if not isinstance(solver, str) or solver not in SOLVERS:
+        names = ", ".join(repr(n) for n in SOLVERS[:-1]) + f" or {SOLVERS[-1]!r}"
+        raise ConfigError(f"controller.solver: expected {names}, got {solver!r}")
     tol = positive(csec.get("tol", 1e-6), "controller.tol")
     max_iter = positive(csec.get("max_iter", 2000), "controller.max_iter", integer=True)
     s_on = csec.get("s", online_s_default(b.s))
@@ -302,8 +312,6 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
 
     ssec = _section(raw, "safety", {"box_min", "box_max", "max_tilt", "state_timeout_periods",
                                     "max_nonconverged", "state_limits"})
-    from .validate import as_array
-
     box_min = as_array(ssec.get("box_min", [-2.0, -2.0, -1.0]), "safety.box_min", (3,))
     box_max = as_array(ssec.get("box_max", [2.0, 2.0, 1.0]), "safety.box_max", (3,))
     if np.any(box_min >= box_max):
@@ -333,16 +341,12 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     if traj.get("kind") == "file" and "path" in traj and base_dir is not None:
         p = Path(str(traj["path"]))
         traj["path"] = str(p if p.is_absolute() else (base_dir / p).resolve())
+    trajectory = trajectory_from_mapping(traj, base_dir=base_dir)
 
     sim = raw.get("simulation", {}) or {}
     if not isinstance(sim, Mapping):
         raise ConfigError("simulation: expected a mapping")
-    if model.name == "flying_platform":
-        from .plants.sim import sim_config_from_mapping
-
-        _, sim = sim_config_from_mapping(sim)  # validated and resolved (all fields)
-    else:
-        sim = _linear_plant_section(sim, model)
+    simulation = vehicle.parse_simulation(sim, model)
 
     seed = raw.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
@@ -358,38 +362,16 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
                        "offset_free": offset_free, "offset_free_gain": of_gain},
         "generation": {"T": T, "N_pred": N_pred, "Q_bar": Q_bar.tolist(), "R_bar": R_bar.tolist(),
                        "beta": beta, "max_intervals": max_intervals},
-        "trajectory": traj,
+        "trajectory": trajectory.resolved(),
         "learning": {"Q_KF": Q_KF.tolist(), "R_KF": R_KF.tolist(), "P0": P0.tolist(), "T_v": T_v, "r": r},
-        "simulation": dict(sim),
+        "simulation": simulation.resolved(),
         "safety": {"box_min": box_min.tolist(), "box_max": box_max.tolist(), "max_tilt": max_tilt,
                    "state_timeout_periods": timeout, "max_nonconverged": max_nc,
                    "state_limits": limits},
         "seed": seed,
     }
-    return ExperimentConfig(model, b, controller, generation, learning, safety, traj, dict(sim),
-                            seed, resolved, source, base_dir)
-
-
-def _linear_plant_section(sim: Mapping, model: LinearModel) -> dict:
-    """Validate the ``simulation`` section used by the linear plant (plants/linear.py)."""
-    from .validate import as_array
-
-    unknown = set(sim) - {"noise_std", "disturbance"}
-    if unknown:
-        raise ConfigError(f"simulation: unknown key {sorted(unknown)[0]!r} for a linear model "
-                          "(expected noise_std, disturbance)")
-    out: dict = {}
-    noise = sim.get("noise_std", 0.0)
-    if isinstance(noise, (int, float)) and not isinstance(noise, bool):
-        out["noise_std"] = nonnegative(noise, "simulation.noise_std")
-    else:
-        arr = as_array(noise, "simulation.noise_std", (model.n,))
-        if np.any(arr < 0):
-            raise ConfigError("simulation.noise_std: must be >= 0")
-        out["noise_std"] = arr.tolist()
-    if sim.get("disturbance") is not None:
-        out["disturbance"] = as_array(sim["disturbance"], "simulation.disturbance", (model.nv,)).tolist()
-    return out
+    return ExperimentConfig(model, vehicle, b, controller, generation, learning, safety, trajectory,
+                            simulation, seed, resolved, source, base_dir)
 
 
 def write_config_variant(base: str | Path, out: str | Path, validate: bool = True, **sections: Any) -> Path:
@@ -415,8 +397,6 @@ def write_config_variant(base: str | Path, out: str | Path, validate: bool = Tru
             cfg[key] = {**cfg[key], **value}
         else:
             cfg[key] = value
-    from .artifacts import write_text_atomic
-
     out = Path(out)
     text = yaml.safe_dump(cfg, sort_keys=False)
     if validate:  # before writing: a copy that does not load is never left behind

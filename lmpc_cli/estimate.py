@@ -21,8 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .learn import discretize
-from .models import LinearModel
+from .models import LinearModel, discretize
 
 #: gain of the model-error filter of the real-time predictor: a time constant of ~10 periods
 MODEL_ERROR_GAIN = 0.1

@@ -21,7 +21,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from . import baselines
+from . import baselines, vehicles
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .errors import ConfigError, LmpcError, RunTimeFailure
@@ -82,27 +82,12 @@ def commanded_input(controller, res) -> np.ndarray:
 
 
 def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
-    """Construct the plant named by ``opts.plant`` for this config and plan."""
-    Ts = plan.Ts
-    if opts.plant == "sim" and cfg.model.name == "flying_platform":
-        from . import vehicle
-        from .plants import sim
-
-        section = {k: v for k, v in cfg.resolved["model"].items() if k != "G"}  # G is the model's, not the vehicle's
-        params, _ = vehicle.params_from_mapping(section, base_dir=cfg.base_dir)
-        if opts.ideal:
-            sim_cfg = sim.SimConfig.ideal()
-        else:
-            sim_cfg, _ = sim.sim_config_from_mapping(cfg.simulation)
-        return sim.Simulator(params, sim_cfg, seed=opts.seed)
-    if opts.plant in ("sim", "linear"):
-        from .plants.linear import LinearPlant
-
-        sim_sec = cfg.simulation or {}
-        noise = 0.0 if opts.ideal else sim_sec.get("noise_std", 0.0)
-        v = None if opts.ideal else sim_sec.get("disturbance")
-        return LinearPlant(plan.model, Ts, noise_std=noise, v=v, seed=opts.seed)
-    raise ConfigError(f"--plant: expected 'sim' or 'linear', got {opts.plant!r}")
+    """The plant named by ``opts.plant`` for this config and plan (:func:`lmpc_cli.vehicles.make_plant`):
+    ``sim`` the config's vehicle, ``linear`` the plan's linear model itself."""
+    if opts.plant not in ("sim", "linear"):
+        raise ConfigError(f"--plant: expected 'sim' or 'linear', got {opts.plant!r}")
+    return vehicles.make_plant(cfg, plan.model, plan.Ts, seed=opts.seed, ideal=opts.ideal,
+                               linear=opts.plant == "linear")
 
 
 CONTROLLERS = baselines.CONTROLLERS

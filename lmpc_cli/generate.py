@@ -41,7 +41,7 @@ from .artifacts import Learned, Plan
 from .config import MAX_INTERVALS, ExperimentConfig
 from .errors import ArtifactError, ConfigError, InfeasibleError
 from .problem import dynamics_matrices
-from .trajectories import Desired, desired_from_mapping
+from .trajectories import Desired
 
 #: calls of ``progress`` per generation, at most (plus one after the last interval)
 PROGRESS_STEPS = 200
@@ -70,7 +70,7 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     model, b, gen = cfg.model, cfg.basis, cfg.generation
     n, m, nv, s, lam = model.n, model.m, model.nv, b.s, b.lam
     T, N_pred, Ts = gen.T, gen.N_pred, cfg.controller.Ts
-    desired = desired_from_mapping(cfg.trajectory, model.state_names, base_dir=cfg.base_dir)
+    desired = cfg.trajectory.desired(model.state_names)
     steps = int(round(T / Ts))
     N = plan_intervals(desired.duration, T)
     if max_intervals == "config":

@@ -98,44 +98,8 @@ def _basis_args(s: Any, lam: Any) -> tuple[int, float]:
 
 
 # --------------------------------------------------------------------------
-# discretization and measurements, eq. (32)
+# measurements, eq. (32) (the discretization: lmpc_cli.models.discretize)
 # --------------------------------------------------------------------------
-
-def discretize(A: Any, B: Any, G: Any, Ts: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    r"""Zero-order-hold discretization (32) of the augmented model (29).
-
-    .. math::
-        \exp\left(\begin{bmatrix} A & B & G \\ 0 & 0 & 0 \end{bmatrix} T_s\right)
-        = \begin{bmatrix} A_d & B_d & G_d \\ 0 & I & 0 \\ 0 & 0 & I\end{bmatrix},
-        \qquad x[k+1] = A_d x[k] + B_d u[k] + G_d v[k],
-
-    exact for inputs u and disturbances v held constant over each period.
-
-    Parameters
-    ----------
-    A : (n, n) system matrix, 1/s
-    B : (n, m) input matrix
-    G : (n, nv) disturbance matrix of (29)
-    Ts : float, s, sampling period
-
-    Returns
-    -------
-    Ad : (n, n), Bd : (n, m), Gd : (n, nv)
-    """
-    A = as_array(A, "A", (None, None))
-    n = A.shape[0]
-    A = as_array(A, "A", (n, n))
-    B = as_array(B, "B", (n, None))
-    G = as_array(G, "G", (n, None))
-    Ts = positive(Ts, "Ts")
-    m, nv = B.shape[1], G.shape[1]
-    Z = np.zeros((n + m + nv, n + m + nv))
-    Z[:n, :n] = A
-    Z[:n, n:n + m] = B
-    Z[:n, n + m:] = G
-    E = scipy.linalg.expm(Z * Ts)
-    return E[:n, :n].copy(), E[:n, n:n + m].copy(), E[:n, n + m:].copy()
-
 
 def measurements(x: Any, u: Any, Ad: Any, Bd: Any) -> np.ndarray:
     r"""The measurements of the learning filter, from the measurement equation under (34).
@@ -153,7 +117,7 @@ def measurements(x: Any, u: Any, Ad: Any, Bd: Any) -> np.ndarray:
     x : (K, n) states at t = k Ts, K >= 2, state units
     u : (K, m) input deviations applied over [k Ts, (k+1) Ts), input units
         (the last row is not used)
-    Ad : (n, n), Bd : (n, m) from :func:`discretize`
+    Ad : (n, n), Bd : (n, m) from :func:`lmpc_cli.models.discretize`
 
     Returns
     -------
@@ -249,7 +213,7 @@ def kf_update(v_p: Any, P_p: Any, z: Any, Gd: Any, R_KF: Any) -> tuple[np.ndarra
     P_p : (K, nv, nv) prior covariances, symmetric PSD
     z : (K - 1, n) measurements from :func:`measurements`; the last sample
         k = K - 1 has none and keeps its prior
-    Gd : (n, nv) discrete disturbance matrix from :func:`discretize`
+    Gd : (n, nv) discrete disturbance matrix from :func:`lmpc_cli.models.discretize`
     R_KF : float, (n,) or (n, n), symmetric positive definite measurement
         noise covariance, state units squared
 
@@ -312,7 +276,7 @@ def kalman_trial(prior_mean: Any, prior_cov: Any, x: Any, u: Any, Ad: Any, Bd: A
     prior_cov : (K, nv, nv), symmetric PSD
     x : (K, n) states as flown (see :func:`measurements`), state units
     u : (K, m) applied input deviations, input units
-    Ad, Bd, Gd : (n, n), (n, m), (n, nv) from :func:`discretize`
+    Ad, Bd, Gd : (n, n), (n, m), (n, nv) from :func:`lmpc_cli.models.discretize`
     Q_KF : float, (nv,) or (nv, nv), symmetric PSD, eq. (33)
     R_KF : float, (n,) or (n, n), symmetric PD
     first_trial : bool

@@ -1,22 +1,24 @@
-"""Continuous-time linear models, eq. (29): dx/dt = A x + B u + G v.
+"""Continuous-time linear models, eq. (29): dx/dt = A x + B u + G v, and their
+zero-order-hold discretization, eq. (32).
 
-A :class:`LinearModel` is either given by the user in YAML (``kind: linear``)
-or derived from the Flying Platform's physical parameters
-(``kind: flying_platform``, see :mod:`lmpc_cli.vehicle`). Inputs are
-deviations from the hover input ``u_hover``; ``u_min``/``u_max`` bound the
-deviation.
+A :class:`LinearModel` comes from a vehicle of :data:`lmpc_cli.vehicles.VEHICLES`:
+given by the user in YAML (``kind: linear``, :mod:`lmpc_cli.vehicles.linear`) or
+derived from a vehicle's physical parameters (e.g. ``kind: flying_platform``,
+:mod:`lmpc_cli.vehicles.flying_platform`). Inputs are deviations from the hover
+input ``u_hover``; ``u_min``/``u_max`` bound the deviation.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
-from typing import Any, Mapping
+import hashlib
+from typing import Any
 
 import numpy as np
+import scipy.linalg
 
 from .errors import ConfigError
-from .validate import as_array
+from .validate import as_array, positive
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,8 +73,6 @@ class LinearModel:
 
     def fingerprint(self) -> str:
         """A short hash of (A, B, G, bounds) used to match artifacts to models."""
-        import hashlib
-
         h = hashlib.sha256()
         for arr in (self.A, self.B, self.G, self.u_min, self.u_max):
             h.update(np.ascontiguousarray(np.round(arr, 12), dtype="<f8").tobytes())
@@ -179,47 +179,40 @@ def _names(value: Any, size: int, prefix: str | None, where: str) -> tuple[str, 
     return tuple(value)
 
 
-_LINEAR_KEYS = {"kind", "name", "A", "B", "G", "u_min", "u_max", "u_hover", "state_names",
-                "input_names", "state_units", "input_units"}
+def discretize(A: Any, B: Any, G: Any, Ts: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""Zero-order-hold discretization (32) of the augmented model (29).
 
+    .. math::
+        \exp\left(\begin{bmatrix} A & B & G \\ 0 & 0 & 0 \end{bmatrix} T_s\right)
+        = \begin{bmatrix} A_d & B_d & G_d \\ 0 & I & 0 \\ 0 & 0 & I\end{bmatrix},
+        \qquad x[k+1] = A_d x[k] + B_d u[k] + G_d v[k],
 
-def model_from_mapping(cfg: Mapping[str, Any], base_dir: Path | None = None,
-                       where: str = "model") -> tuple[LinearModel, dict]:
-    """Build the model named by a config's ``model`` section.
+    exact for inputs u and disturbances v held constant over each period.
 
-    Returns the model and the resolved section (with the vehicle parameters
-    inlined, so that artifacts embed everything that produced them).
+    Parameters
+    ----------
+    A : (n, n) system matrix, 1/s
+    B : (n, m) input matrix
+    G : (n, nv) disturbance matrix of (29)
+    Ts : float, s, sampling period
+
+    Returns
+    -------
+    Ad : (n, n), Bd : (n, m), Gd : (n, nv)
     """
-    if not isinstance(cfg, Mapping):
-        raise ConfigError(f"{where}: expected a mapping")
-    kind = cfg.get("kind", "linear")
-    if kind == "linear":
-        unknown = set(cfg) - _LINEAR_KEYS
-        if unknown:
-            raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r}")
-        for key in ("A", "B", "u_min", "u_max"):
-            if key not in cfg:
-                raise ConfigError(f"{where}: missing key {key!r}")
-        model = make_model(
-            cfg["A"], cfg["B"], cfg["u_min"], cfg["u_max"], G=cfg.get("G"),
-            u_hover=cfg.get("u_hover"), state_names=cfg.get("state_names"),
-            input_names=cfg.get("input_names"), state_units=cfg.get("state_units"),
-            input_units=cfg.get("input_units"), name=cfg.get("name", "linear"), where=where)
-        resolved = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in cfg.items()}
-        resolved["kind"] = "linear"
-        return model, resolved
-    if kind == "flying_platform":
-        from . import vehicle
-
-        rest = {k: v for k, v in cfg.items() if k != "G"}
-        params, resolved = vehicle.params_from_mapping(rest, base_dir=base_dir, where=where)
-        model = vehicle.linearize(params)
-        if "G" in cfg:
-            G = disturbance_matrix(cfg["G"], model, f"{where}.G")
-            model = dataclasses.replace(model, G=G)
-            resolved = {**resolved, "G": G.tolist()}
-        return model, resolved
-    raise ConfigError(f"{where}.kind: expected 'linear' or 'flying_platform', got {kind!r}")
+    A = as_array(A, "A", (None, None))
+    n = A.shape[0]
+    A = as_array(A, "A", (n, n))
+    B = as_array(B, "B", (n, None))
+    G = as_array(G, "G", (n, None))
+    Ts = positive(Ts, "Ts")
+    m, nv = B.shape[1], G.shape[1]
+    Z = np.zeros((n + m + nv, n + m + nv))
+    Z[:n, :n] = A
+    Z[:n, n:n + m] = B
+    Z[:n, n + m:] = G
+    E = scipy.linalg.expm(Z * Ts)
+    return E[:n, :n].copy(), E[:n, n:n + m].copy(), E[:n, n + m:].copy()
 
 
 def disturbance_matrix(spec: Any, model: LinearModel, where: str) -> np.ndarray:

@@ -65,7 +65,7 @@ from .estimate import predict_state, update_model_error
 from .fly import (FlyOptions, commanded_input, controller_facts, fault_reason, make_controller, setup_fault_flight,
                   signal_reason, signals_as_flag, state_fault, state_limits)
 from .metrics import box_figures
-from .learn import discretize
+from .models import discretize
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
 
 #: disarm commands sent at the end of a flight (a lost one would leave the vehicle to its failsafe)

@@ -6,7 +6,11 @@ is not specified (its weight in Q-bar is then zero, as Section III says).
 Between samples the trajectory is linear (that is how the generation
 integrals (16) are computed, exactly); after the last sample it is held.
 
-Built-in shapes (the Flying Platform's state names are required for them):
+The ``trajectory`` section of a config is validated once, into a :class:`Trajectory`
+(:func:`trajectory_from_mapping`, by :mod:`lmpc_cli.config`); :meth:`Trajectory.desired`
+samples it for a model's states.
+
+Built-in shapes (they need states named x, y, z, and yaw unless ``specify_yaw: false``):
 ``circle`` (the paper's experiment: 20 cm diameter in 6 s, counter-clockwise,
 starting from the origin), ``figure8``, ``pulse`` (the sinusoidal x-pulse of
 Fig. 2), ``step`` (a hover step) and ``file`` (CSV or HDF5 samples of any
@@ -22,6 +26,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from . import artifacts as art
 from .errors import ConfigError, LmpcError
 
 #: sample period of the built-in shapes; the generation integrals are exact
@@ -77,31 +82,75 @@ _COMMON_KEYS = {"kind", "lead_in", "lead_out", "specify_z", "specify_yaw"}
 MAX_SAMPLES = 10_000_000
 
 
-def desired_from_mapping(cfg: Mapping[str, Any], state_names: tuple[str, ...],
-                         base_dir: Path | None = None, where: str = "trajectory",
-                         source: str | None = None) -> Desired:
-    """Build the desired trajectory named by a config's ``trajectory`` section.
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """A validated ``trajectory`` section: what :meth:`desired` samples.
 
-    ``source`` (the config file) prefixes every error message, a trajectory file's too.
+    kind : a built-in shape (``circle``, ``figure8``, ``pulse``, ``step``) or ``file``
+    shape : the shape's parameters, validated, with their defaults (s, m, or a word)
+    lead_in, lead_out : hover before and after the task, s
+    specify_z, specify_yaw : whether z and yaw are given (else NaN: zero weight)
+    path : the samples' file (``kind: file``), else None; read by :meth:`desired`
+    section : the section as given (a file's path made absolute by the config): the resolved
+        YAML written into the artifacts, :meth:`resolved`
+    where : the section's name in error messages
     """
-    if source is None:
-        return _desired(cfg, state_names, base_dir, where)
-    try:
-        return _desired(cfg, state_names, base_dir, where)
-    except LmpcError as exc:  # a trajectory file's refusals (ArtifactError) too
-        msg = str(exc)
-        raise ConfigError(msg if msg.startswith(str(source)) else f"{source}: {msg}") from None
+
+    kind: str
+    shape: Mapping[str, Any]
+    lead_in: float
+    lead_out: float
+    specify_z: bool
+    specify_yaw: bool
+    path: Path | None
+    section: Mapping[str, Any]
+    where: str = "trajectory"
+
+    def resolved(self) -> dict:
+        """The section as written into the artifacts."""
+        return dict(self.section)
+
+    def desired(self, state_names: tuple[str, ...], source: str | None = None) -> Desired:
+        """The desired trajectory sampled for a model's states (a file's samples read now).
+
+        ``source`` (the config file) prefixes every error message, a trajectory file's too.
+        """
+        if source is None:
+            return self._desired(state_names)
+        try:
+            return self._desired(state_names)
+        except LmpcError as exc:  # a trajectory file's refusals (ArtifactError) too
+            msg = str(exc)
+            raise ConfigError(msg if msg.startswith(str(source)) else f"{source}: {msg}") from None
+
+    def _desired(self, state_names: tuple[str, ...]) -> Desired:
+        where = self.where
+        if self.path is not None:
+            t, x = load_samples(self.path, state_names)
+        else:
+            needed = ("x", "y", "z", "yaw") if self.specify_yaw else ("x", "y", "z")
+            if not set(needed) <= set(state_names):
+                raise ConfigError(f"{where}.kind: built-in shape {self.kind!r} needs states named "
+                                  f"{', '.join(needed[:-1])} and {needed[-1]}; use kind 'file' for this model")
+            t, pos = _shape(self.kind, self.shape)
+            x = np.full((t.size, len(state_names)), np.nan)
+            names = list(state_names)
+            for col, name in enumerate(("x", "y")):
+                x[:, names.index(name)] = pos[:, col]
+            if self.specify_z:
+                x[:, names.index("z")] = pos[:, 2]
+            if self.specify_yaw:
+                x[:, names.index("yaw")] = 0.0
+        _check_samples(float(t[-1] - t[0]) + self.lead_in + self.lead_out, where)
+        return with_leads(t, x, self.lead_in, self.lead_out)
 
 
-def _flag(value: Any, where: str) -> bool:
-    """A YAML boolean (true/false); ``"no"``, 0 or 1 are refused, not read as truthy."""
-    if not isinstance(value, bool):
-        raise ConfigError(f"{where}: expected true or false, got {value!r}")
-    return value
+def trajectory_from_mapping(cfg: Any, base_dir: Path | None = None, where: str = "trajectory") -> Trajectory:
+    """Validate a config's ``trajectory`` section (a file's path relative to ``base_dir``).
 
-
-def _desired(cfg: Mapping[str, Any], state_names: tuple[str, ...], base_dir: Path | None,
-             where: str) -> Desired:
+    Everything but the samples of a trajectory file (read by :meth:`Trajectory.desired`)
+    and the model's state names is checked here.
+    """
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{where}: expected a mapping")
     kind = cfg.get("kind")
@@ -116,6 +165,8 @@ def _desired(cfg: Mapping[str, Any], state_names: tuple[str, ...], base_dir: Pat
     specify_yaw = _flag(cfg.get("specify_yaw", True), f"{where}.specify_yaw")
     for key, lead in (("lead_in", lead_in), ("lead_out", lead_out)):
         _check_samples(lead, f"{where}.{key}")
+    path = None
+    shape: dict[str, Any] = {}
     if kind == "file":
         if "path" not in cfg:
             raise ConfigError(f"{where}: missing key 'path'")
@@ -124,23 +175,34 @@ def _desired(cfg: Mapping[str, Any], state_names: tuple[str, ...], base_dir: Pat
         path = Path(cfg["path"])
         if base_dir is not None and not path.is_absolute():
             path = base_dir / path
-        t, x = load_samples(path, state_names)
     else:
-        needed = {"x", "y", "z", "yaw"}
-        if not needed <= set(state_names):
-            raise ConfigError(f"{where}.kind: built-in shape {kind!r} needs states named x, y, z and yaw; "
-                              "use kind 'file' for this model")
-        t, pos = _shape(kind, cfg, where)
-        x = np.full((t.size, len(state_names)), np.nan)
-        names = list(state_names)
-        for col, name in enumerate(("x", "y")):
-            x[:, names.index(name)] = pos[:, col]
-        if specify_z:
-            x[:, names.index("z")] = pos[:, 2]
-        if specify_yaw:
-            x[:, names.index("yaw")] = 0.0
-    _check_samples(float(t[-1] - t[0]) + lead_in + lead_out, where)
-    return with_leads(t, x, lead_in, lead_out)
+        shape = _shape_params(kind, cfg, where)
+        _check_samples(_shape_duration(kind, shape) + lead_in + lead_out, where)
+    return Trajectory(kind, shape, lead_in, lead_out, specify_z, specify_yaw, path, dict(cfg), where)
+
+
+def desired_from_mapping(cfg: Mapping[str, Any], state_names: tuple[str, ...],
+                         base_dir: Path | None = None, where: str = "trajectory",
+                         source: str | None = None) -> Desired:
+    """The desired trajectory of a ``trajectory`` section given as a mapping:
+    :func:`trajectory_from_mapping`, then :meth:`Trajectory.desired`.
+
+    ``source`` (the config file) prefixes every error message, a trajectory file's too.
+    """
+    if source is None:
+        return trajectory_from_mapping(cfg, base_dir, where).desired(state_names)
+    try:
+        return trajectory_from_mapping(cfg, base_dir, where).desired(state_names)
+    except LmpcError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(str(source)) else f"{source}: {msg}") from None
+
+
+def _flag(value: Any, where: str) -> bool:
+    """A YAML boolean (true/false); ``"no"``, 0 or 1 are refused, not read as truthy."""
+    if not isinstance(value, bool):
+        raise ConfigError(f"{where}: expected true or false, got {value!r}")
+    return value
 
 
 def _check_samples(duration: float, where: str) -> None:
@@ -168,39 +230,66 @@ def with_leads(t: np.ndarray, x: np.ndarray, lead_in: float, lead_out: float) ->
                    (float(lead_in), float(lead_in + t[-1])))
 
 
-def _shape(kind: str, cfg: Mapping[str, Any], where: str) -> tuple[np.ndarray, np.ndarray]:
-    """(t, positions (K, 3)) of a built-in shape, starting at the origin at t = 0."""
+def _shape_params(kind: str, cfg: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """The validated parameters of a built-in shape, with their defaults; the samples a shape
+    needs are checked (:func:`_check_samples`), before any is allocated."""
     if kind == "circle":
-        d = _pos(cfg.get("diameter", 0.2), f"{where}.diameter")
-        period = _pos(cfg.get("period", 6.0), f"{where}.period")
-        revs = _pos(cfg.get("revolutions", 1.0), f"{where}.revolutions")
+        out = {"diameter": _pos(cfg.get("diameter", 0.2), f"{where}.diameter"),
+               "period": _pos(cfg.get("period", 6.0), f"{where}.period"),
+               "revolutions": _pos(cfg.get("revolutions", 1.0), f"{where}.revolutions")}
         direction = cfg.get("direction", "ccw")
         if direction not in ("ccw", "cw"):
             raise ConfigError(f"{where}.direction: expected 'ccw' or 'cw', got {direction!r}")
-        t = _grid(period * revs, f"{where}.revolutions")
-        r, w = d / 2.0, 2.0 * np.pi / period
-        sign = 1.0 if direction == "ccw" else -1.0
-        # centre at (0, sign r): leaves the origin along +x, counter-clockwise for ccw
-        pos = np.stack([r * np.sin(w * t), sign * r * (1.0 - np.cos(w * t)), 0.0 * t], axis=1)
+        out["direction"] = direction
+        _check_samples(out["period"] * out["revolutions"], f"{where}.revolutions")
     elif kind == "figure8":
-        a = _pos(cfg.get("size", 0.2), f"{where}.size")
-        period = _pos(cfg.get("period", 8.0), f"{where}.period")
-        t = _grid(period, f"{where}.period")
-        w = 2.0 * np.pi / period
-        pos = np.stack([0.5 * a * np.sin(w * t), 0.25 * a * np.sin(2 * w * t), 0.0 * t], axis=1)
+        out = {"size": _pos(cfg.get("size", 0.2), f"{where}.size"),
+               "period": _pos(cfg.get("period", 8.0), f"{where}.period")}
+        _check_samples(out["period"], f"{where}.period")
     elif kind == "pulse":
-        amp = _num(cfg.get("amplitude", 0.1), f"{where}.amplitude")
-        dur = _pos(cfg.get("duration", 2.0), f"{where}.duration")
+        out = {"amplitude": _num(cfg.get("amplitude", 0.1), f"{where}.amplitude"),
+               "duration": _pos(cfg.get("duration", 2.0), f"{where}.duration")}
         axis = cfg.get("axis", "x")
         if axis not in ("x", "y", "z"):
             raise ConfigError(f"{where}.axis: expected 'x', 'y' or 'z', got {axis!r}")
-        t = _grid(dur, f"{where}.duration")
+        out["axis"] = axis
+        _check_samples(out["duration"], f"{where}.duration")
+    else:  # step
+        out = {"hold": _pos(cfg.get("hold", 2.0), f"{where}.hold")}
+        out.update({k: _num(cfg.get(k, 0.0), f"{where}.{k}") for k in ("dx", "dy", "dz")})
+        _check_samples(out["hold"], f"{where}.hold")
+    return out
+
+
+def _shape_duration(kind: str, p: Mapping[str, Any]) -> float:
+    """The duration of a built-in shape's samples, s (:func:`_grid` ends there exactly)."""
+    key = {"circle": "period", "figure8": "period", "pulse": "duration", "step": "hold"}[kind]
+    return float(p[key] * (p["revolutions"] if kind == "circle" else 1.0))
+
+
+def _shape(kind: str, p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """(t, positions (K, 3)) of a built-in shape (validated parameters ``p``), starting at
+    the origin at t = 0."""
+    if kind == "circle":
+        d, period, revs = p["diameter"], p["period"], p["revolutions"]
+        t = _grid(period * revs)
+        r, w = d / 2.0, 2.0 * np.pi / period
+        sign = 1.0 if p["direction"] == "ccw" else -1.0
+        # centre at (0, sign r): leaves the origin along +x, counter-clockwise for ccw
+        pos = np.stack([r * np.sin(w * t), sign * r * (1.0 - np.cos(w * t)), 0.0 * t], axis=1)
+    elif kind == "figure8":
+        a, period = p["size"], p["period"]
+        t = _grid(period)
+        w = 2.0 * np.pi / period
+        pos = np.stack([0.5 * a * np.sin(w * t), 0.25 * a * np.sin(2 * w * t), 0.0 * t], axis=1)
+    elif kind == "pulse":
+        amp, dur, axis = p["amplitude"], p["duration"], p["axis"]
+        t = _grid(dur)
         pos = np.zeros((t.size, 3))
         pos[:, "xyz".index(axis)] = 0.5 * amp * (1.0 - np.cos(2.0 * np.pi * t / dur))
     else:  # step
-        hold = _pos(cfg.get("hold", 2.0), f"{where}.hold")
-        step = np.array([_num(cfg.get(k, 0.0), f"{where}.{k}") for k in ("dx", "dy", "dz")])
-        t = _grid(hold, f"{where}.hold")
+        step = np.array([p[k] for k in ("dx", "dy", "dz")])
+        t = _grid(p["hold"])
         pos = np.repeat(step[None, :], t.size, axis=0)
         pos[0] = 0.0  # at the origin at t = 0, at the new position one DT_FINE later
     return t, pos
@@ -218,8 +307,6 @@ def load_samples(path: Path, state_names: tuple[str, ...]) -> tuple[np.ndarray, 
         raise ConfigError(f"{path}: trajectory file not found")
     names = list(state_names)
     if path.suffix.lower() in (".h5", ".hdf5"):
-        from . import artifacts as art
-
         # the artifact readers' refusals: no link, external storage, virtual dataset, filter
         # plugin; numbers only; sizes bounded before any data is read
         with art.open_hdf5(path) as f:

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import yaml
 
-from lmpc_cli.config import PAPER_Q, PAPER_R, load_config, load_config_text
+from lmpc_cli.config import load_config, load_config_text
+from lmpc_cli.vehicles.flying_platform import PAPER_Q, PAPER_R
 from lmpc_cli.errors import ConfigError
 from tests.helpers import CONFIGS, write_config
 

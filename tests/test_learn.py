@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from lmpc_cli import basis, learn
 from lmpc_cli.errors import ConfigError
+from lmpc_cli.models import discretize
 
 S, LAM = 5, 5.0
 
@@ -60,7 +61,7 @@ def test_discretize_matches_cont2discrete_and_simulation():
     rng = np.random.default_rng(0)
     A, B, G = _random_system(rng, n=4, m=3, nv=2)
     Ts = 0.02
-    Ad, Bd, Gd = learn.discretize(A, B, G, Ts)
+    Ad, Bd, Gd = discretize(A, B, G, Ts)
     sysd = scipy.signal.cont2discrete((A, np.hstack([B, G]), np.eye(4), np.zeros((4, 5))), Ts,
                                       method="zoh")
     np.testing.assert_allclose(Ad, sysd[0], rtol=0, atol=1e-13)
@@ -212,7 +213,7 @@ def test_end_to_end_one_trial_tiny_R_recovers_v():
     rng = np.random.default_rng(3)
     A, B, G = _random_system(rng)
     Ts, K = 0.01, 300
-    Ad, Bd, Gd = learn.discretize(A, B, G, Ts)
+    Ad, Bd, Gd = discretize(A, B, G, Ts)
     v = _v_true(np.arange(K) * Ts)
     u = rng.normal(size=(K, 2))
     x = _simulate(Ad, Bd, Gd, v, u, rng)
@@ -229,7 +230,7 @@ def test_noisy_trials_variance_decreases_as_predicted():
     A, B, G = _random_system(rng)
     Ts, K, P0, n_trials = 0.01, 300, 1.0, 5
     R = 1e-8 * np.eye(4)
-    Ad, Bd, Gd = learn.discretize(A, B, G, Ts)
+    Ad, Bd, Gd = discretize(A, B, G, Ts)
     v = _v_true(np.arange(K) * Ts)
     H = Gd.T @ np.linalg.solve(R, Gd)
     mean, cov = learn.initial_prior(K, 2, P0)
@@ -411,9 +412,9 @@ _I2 = np.eye(2)
 
 
 @pytest.mark.parametrize("call, match", [
-    (lambda: learn.discretize(np.ones((2, 3)), np.ones((2, 1)), _I2, 0.01), r"expected A of shape"),
-    (lambda: learn.discretize(_I2, np.ones((3, 1)), _I2, 0.01), r"expected B of shape \(2, \*\)"),
-    (lambda: learn.discretize(_I2, np.ones((2, 1)), _I2, 0.0), r"Ts: must be positive"),
+    (lambda: discretize(np.ones((2, 3)), np.ones((2, 1)), _I2, 0.01), r"expected A of shape"),
+    (lambda: discretize(_I2, np.ones((3, 1)), _I2, 0.01), r"expected B of shape \(2, \*\)"),
+    (lambda: discretize(_I2, np.ones((2, 1)), _I2, 0.0), r"Ts: must be positive"),
     (lambda: learn.measurements(np.ones((1, 2)), np.ones((1, 1)), _I2, np.ones((2, 1))), r"x: needs at least 2"),
     (lambda: learn.measurements(np.ones((5, 2)), np.ones((4, 1)), _I2, np.ones((2, 1))), r"expected u of shape \(5, 1\)"),
     (lambda: learn.kf_predict(np.zeros((3, 2)), np.zeros((3, 2, 2)), [[1.0, 0.5], [0.0, 1.0]]), r"Q_KF: must be symmetric"),

@@ -523,7 +523,7 @@ def test_the_model_error_filter_learns_a_constant_disturbance_and_the_prediction
     """On the linear model (29) with a constant v: w_hat converges to the one-period image
     G_d v (geometrically, by 1 - g a period), and 20 predicted periods then follow the true
     states exactly, where the model alone drifts by the disturbance's effect."""
-    from lmpc_cli.learn import discretize
+    from lmpc_cli.models import discretize
 
     _, cfg, plan = short
     mdl = plan.model

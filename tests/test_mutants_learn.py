@@ -14,6 +14,7 @@ import scipy.integrate as si
 
 from lmpc_cli import basis, learn
 from lmpc_cli.errors import ConfigError
+from lmpc_cli.models import discretize
 
 S, LAM = 4, 3.0
 _I2 = np.eye(2)
@@ -35,12 +36,12 @@ def _neg_at(k):
 
 BAD = [
     # discretize
-    (lambda: learn.discretize(np.ones(2), _B, _I2, 0.01), r"^expected A of shape \(\*, \*\)"),
-    (lambda: learn.discretize(np.ones((2, 3)), _B, _I2, 0.01), r"^expected A of shape \(2, 2\)"),
-    (lambda: learn.discretize(_I2, np.ones((3, 1)), _I2, 0.01), r"^expected B of shape \(2, \*\)"),
-    (lambda: learn.discretize(_I2, np.ones(2), _I2, 0.01), r"^expected B of shape \(2, \*\)"),
-    (lambda: learn.discretize(_I2, _B, np.ones((3, 2)), 0.01), r"^expected G of shape \(2, \*\)"),
-    (lambda: learn.discretize(_I2, _B, _I2, 0.0), r"^Ts: must be positive"),
+    (lambda: discretize(np.ones(2), _B, _I2, 0.01), r"^expected A of shape \(\*, \*\)"),
+    (lambda: discretize(np.ones((2, 3)), _B, _I2, 0.01), r"^expected A of shape \(2, 2\)"),
+    (lambda: discretize(_I2, np.ones((3, 1)), _I2, 0.01), r"^expected B of shape \(2, \*\)"),
+    (lambda: discretize(_I2, np.ones(2), _I2, 0.01), r"^expected B of shape \(2, \*\)"),
+    (lambda: discretize(_I2, _B, np.ones((3, 2)), 0.01), r"^expected G of shape \(2, \*\)"),
+    (lambda: discretize(_I2, _B, _I2, 0.0), r"^Ts: must be positive"),
     # measurements
     (lambda: learn.measurements(np.ones((3, 2)), np.ones((3, 1)), np.ones(2), _B), r"^expected Ad of shape \(\*, \*\)"),
     (lambda: learn.measurements(np.ones((3, 2)), np.ones((3, 1)), np.ones((2, 3)), _B), r"^expected Ad of shape \(2, 2\)"),
@@ -186,7 +187,7 @@ def test_kalman_trial_first_and_later():
     rng = np.random.default_rng(3)
     K, n = 4, 2
     A, B, G = np.array([[0.0, 1.0], [-1.0, -0.3]]), np.array([[0.0], [1.0]]), np.eye(2)
-    Ad, Bd, Gd = learn.discretize(A, B, G, 0.05)
+    Ad, Bd, Gd = discretize(A, B, G, 0.05)
     x = rng.standard_normal((K, n))
     u = rng.standard_normal((K, 1))
     prior = (rng.standard_normal((K, 2)), _P3[:1].repeat(K, axis=0) * 0.3)
@@ -207,7 +208,7 @@ def test_discretize_blocks():
     B = np.array([[0.0], [1.0]])
     G = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, 0.0]])
     Ts = 0.1
-    Ad, Bd, Gd = learn.discretize(A, B, G, Ts)
+    Ad, Bd, Gd = discretize(A, B, G, Ts)
     import scipy.linalg
     np.testing.assert_allclose(Ad, scipy.linalg.expm(A * Ts), rtol=1e-12)
     integ = si.quad_vec(lambda t: scipy.linalg.expm(A * t), 0.0, Ts, epsabs=1e-14)[0]

@@ -315,7 +315,7 @@ class _PoisonPlant:
     name = "linear"
 
     def __init__(self, plan, i, value, at):
-        from lmpc_cli.plants.linear import LinearPlant
+        from lmpc_cli.vehicles.linear import LinearPlant
 
         self.inner = LinearPlant(plan.model, plan.Ts, seed=0)
         self.i, self.value, self.at, self.k, self.applied = i, value, at, 0, 0
@@ -493,7 +493,7 @@ def test_random_model_matrices_are_config_errors_or_usable(which, shape, fill, s
     """A model of random matrices (random shapes and entries, or the quadrotor's with one entry
     set and its eigenvalues shifted) is a ConfigError, or usable: the Laguerre dynamics (10)
     solve and the discretization is finite."""
-    from lmpc_cli.learn import discretize
+    from lmpc_cli.models import discretize
     from lmpc_cli.problem import dynamics_matrices
 
     cfg = _quad()
@@ -639,10 +639,8 @@ def _file_cfg(tmp_path: Path, traj_path: Path, **extra) -> Path:
 
 
 def _desired_of(cfg_path: Path):
-    from lmpc_cli.trajectories import desired_from_mapping
-
     cfg = load_config(cfg_path)
-    return desired_from_mapping(cfg.trajectory, cfg.model.state_names, source=cfg.source)
+    return cfg.trajectory.desired(cfg.model.state_names, source=cfg.source)
 
 
 @pytest.mark.parametrize("bom", ["\ufeff", ""])
@@ -668,7 +666,7 @@ def test_trajectory_flags_must_be_yaml_booleans(short_circle, key, value):
 
     cfg = load_config(short_circle)
     with pytest.raises(ConfigError, match=f"trajectory.{key}: expected true or false"):
-        desired_from_mapping({**cfg.trajectory, key: value}, cfg.model.state_names)
+        desired_from_mapping({**cfg.trajectory.resolved(), key: value}, cfg.model.state_names)
 
 
 @pytest.mark.parametrize("traj", [{"kind": "circle", "revolutions": 1e7}, {"kind": "circle", "lead_in": 1e9},

@@ -20,11 +20,11 @@ from lmpc_cli.errors import ConfigError
 from lmpc_cli.estimate import OffsetFree, steady_state_map
 from lmpc_cli.fly import FlyOptions, fly, held_steps, parse_hold, tracking_errors
 from lmpc_cli.generate import generate
-from lmpc_cli.learn import discretize
-from lmpc_cli.plants.linear import LinearPlant
-from lmpc_cli.plants.sim import SimConfig, Simulator
+from lmpc_cli.models import discretize
+from lmpc_cli.vehicles.flying_platform.sim import SimConfig, Simulator
+from lmpc_cli.vehicles.linear import LinearPlant
 from lmpc_cli.track import pad_coefficients
-from lmpc_cli.vehicle import default_params
+from lmpc_cli.vehicles.flying_platform.params import default_params
 from tests.helpers import CONFIGS, write_config
 
 #: the paper's online law (Section IV): the plan's basis and the Gauss-Laguerre instants
@@ -253,7 +253,7 @@ def test_fields_are_config_keys(tmp_path):
     with pytest.raises(ConfigError, match="simulation.jet_radius"):
         load_config(path)
     cfg = load_config(CONFIGS / "circle_wind.yaml")
-    assert cfg.simulation["drag"] > 0 and np.any(cfg.simulation["jet_force"])
+    assert cfg.simulation.drag > 0 and np.any(cfg.simulation.jet_force)
     assert cfg.controller.offset_free
 
 

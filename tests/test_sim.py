@@ -1,4 +1,4 @@
-"""Tests of the nonlinear simulator lmpc_cli.plants.sim."""
+"""Tests of the nonlinear simulator lmpc_cli.vehicles.flying_platform.sim."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 import scipy.linalg as sla
 import yaml
 
-from lmpc_cli import vehicle
+from lmpc_cli.vehicles.flying_platform import params as vehicle
 from lmpc_cli.errors import ConfigError, LmpcError, RunTimeFailure
-from lmpc_cli.plants.sim import SimConfig, Simulator, sim_config_from_mapping
+from lmpc_cli.vehicles.flying_platform.sim import SimConfig, Simulator, sim_config_from_mapping
 
 P = vehicle.default_params()
 TS = 0.01

@@ -107,7 +107,8 @@ def test_fallback_without_numba_runs():
         import sys
         sys.modules["numba"] = None
         import numpy as np
-        from lmpc_cli import problem, vehicle
+        from lmpc_cli import problem
+        from lmpc_cli.vehicles.flying_platform import params as vehicle
         from tests.helpers import Q_PAPER, R_PAPER
         from lmpc_cli.solvers import gfdg
         qp = problem.build(vehicle.default_model(), problem.make_basis(5, 5.0), Q_PAPER, R_PAPER)

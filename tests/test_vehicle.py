@@ -1,4 +1,4 @@
-"""Tests of lmpc_cli.vehicle: parameters, trim, hover linearization."""
+"""Tests of the Flying Platform (lmpc_cli.vehicles.flying_platform): parameters, trim, hover linearization."""
 
 from __future__ import annotations
 
@@ -11,10 +11,11 @@ import pytest
 import yaml
 from hypothesis import given, settings, strategies as st
 
-from lmpc_cli import frames, vehicle
+from lmpc_cli import frames
 from lmpc_cli.errors import ConfigError
-from lmpc_cli.models import model_from_mapping
-from lmpc_cli.plants import sim as fpsim
+from lmpc_cli.vehicles import model_from_mapping
+from lmpc_cli.vehicles.flying_platform import params as vehicle
+from lmpc_cli.vehicles.flying_platform import sim as fpsim
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 VEHICLE_YAML = CONFIGS / "flying_platform.yaml"
@@ -56,7 +57,7 @@ def test_overrides_and_round_trip():
 def test_no_vehicle_key_gives_builtin_defaults():
     params, resolved = vehicle.params_from_mapping({"kind": "flying_platform"})
     assert params == vehicle.default_params()
-    model, resolved_m = model_from_mapping({"kind": "flying_platform"})
+    _, model, resolved_m = model_from_mapping({"kind": "flying_platform"})
     assert resolved_m == resolved
     np.testing.assert_array_equal(model.B, vehicle.default_model().B)
 

@@ -29,7 +29,6 @@ import scipy.linalg
 from lmpc_cli import artifacts as art
 from lmpc_cli import basis
 from lmpc_cli.generate import generate
-from lmpc_cli.trajectories import desired_from_mapping
 from tests.helpers import circle_variant
 
 
@@ -41,7 +40,7 @@ def cfg(tmp_path_factory):
 @pytest.fixture(scope="module")
 def learned(cfg):
     model, b, Ts = cfg.model, cfg.basis, cfg.controller.Ts
-    d = desired_from_mapping(cfg.trajectory, model.state_names)
+    d = cfg.trajectory.desired(model.state_names)
     N = int(np.ceil(d.duration / cfg.generation.T - 1e-9))
     K = N * int(round(cfg.generation.T / Ts))
     T_v = cfg.learning.T_v
@@ -116,7 +115,7 @@ def test_start_continuity_and_offsets(plan, cfg):
     t0, tT = basis.tau(0.0, s, lam), basis.tau(T, s, lam)
     E0, ET = np.kron(np.eye(n), t0[None, :]), np.kron(np.eye(n), tT[None, :])
     U0, UT = np.kron(np.eye(m), t0[None, :]), np.kron(np.eye(m), tT[None, :])
-    d = desired_from_mapping(cfg.trajectory, model.state_names)
+    d = cfg.trajectory.desired(model.state_names)
     x_des0 = np.nan_to_num(d.x[0])
     np.testing.assert_allclose(E0 @ plan.eta_x[0], x_des0 - plan.x_b[0], atol=1e-10)  # (24)
     for j in range(1, plan.N):
@@ -161,7 +160,7 @@ def test_fit_19_with_disturbance_is_the_kkt_solution(plan, cfg, j):
     model, s, lam, T = plan.model, plan.s, plan.lam, plan.T
     n, m = model.n, model.m
     _, A_x, B_u, G_v = _mats(model, s, lam)
-    d = desired_from_mapping(cfg.trajectory, model.state_names)
+    d = cfg.trajectory.desired(model.state_names)
     J, c, Qb = _fit_terms(cfg, d, j * T, plan.x_b[j], s, lam)
     t0, tT = basis.tau(0.0, s, lam), basis.tau(T, s, lam)
     E0, ET = np.kron(np.eye(n), t0[None, :]), np.kron(np.eye(n), tT[None, :])

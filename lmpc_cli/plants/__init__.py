@@ -1,5 +1,6 @@
-"""Plants the controller can fly.
+"""The wire to a real vehicle.
 
-:mod:`.sim` is the nonlinear simulated Flying Platform (6-DOF rigid body, fan
-and flap lags, physical saturation, repeatable disturbances, seeded noise).
+:mod:`.link` is the UDP protocol of ``docs/protocol.md`` and :class:`.link.UdpVehicle`, the
+vehicle at the other end of it. The simulated plants belong to their vehicles
+(:mod:`lmpc_cli.vehicles`: :func:`lmpc_cli.vehicles.make_plant`).
 """

@@ -1,7 +1,7 @@
 """The simulated Flying Platform: nonlinear 6-DOF rigid body with fan and flap lags.
 
 This plant is deliberately *not* the controller's linear model
-(:func:`lmpc_cli.vehicle.linearize`): it has full rigid-body rotation,
+(:func:`lmpc_cli.vehicles.flying_platform.params.linearize`): it has full rigid-body rotation,
 gyroscopic terms, first-order actuator lags, saturation at the physical limits
 and configurable repeatable disturbances and random noise.
 
@@ -27,7 +27,7 @@ Dynamics (true centre of mass :math:`p_c = p + R c`, offset c in body axes)
     J \\dot\\omega = M - \\omega\\times J\\omega, \\qquad
     \\dot{(\\phi,\\theta,\\psi)} = E(\\phi,\\theta)\\,\\omega,
 
-with :math:`(F, M) = W(c) f` (:func:`lmpc_cli.vehicle.wrench_matrix`), fan i's
+with :math:`(F, M) = W(c) f` (:func:`lmpc_cli.vehicles.flying_platform.params.wrench_matrix`), fan i's
 force :math:`f_i = (1+k_i) T_i\\,(\\tan\\delta_{x,i}, \\tan\\delta_{y,i}, 1)` and
 the actuator lags :math:`\\tau_{fan}\\dot T_i = T_i^* - T_i`,
 :math:`\\tau_{flap}\\dot\\delta = \\delta^* - \\delta`. The targets come from the
@@ -57,9 +57,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..errors import ConfigError, LmpcError, RunTimeFailure
-from ..validate import as_array, nonnegative, positive
-from ..vehicle import FPParams, fields_equal, hover_input, wrench_matrix
+from ...errors import ConfigError, LmpcError, RunTimeFailure
+from ...validate import as_array, nonnegative, positive
+from .params import FPParams, fields_equal, hover_input, wrench_matrix
 
 __all__ = ["SimConfig", "sim_config_from_mapping", "Simulator", "state_derivative",
            "actuator_targets", "fan_forces"]
@@ -177,6 +177,12 @@ class SimConfig:
         """Scaled flap biases, (3, 2) rad."""
         return self.disturbance_scale * self.flap_bias
 
+    def resolved(self) -> dict:
+        """All fields as plain Python (floats and nested lists), YAML-ready: the config's
+        resolved ``simulation`` section; :func:`sim_config_from_mapping` reads it back."""
+        return {n: (np.asarray(getattr(self, n)).tolist() if n in _SIM_ARRAYS else float(getattr(self, n)))
+                for n in _SIM_FIELDS}
+
     def __eq__(self, other: object) -> bool:
         return fields_equal(self, other)
 
@@ -231,9 +237,7 @@ def sim_config_from_mapping(cfg: Mapping[str, Any] | None,
         raise ConfigError(f"{where}.thrust_gain_error: scaled gain errors must be within "
                           "(-0.5, 0.5)")
     sc = SimConfig(**kw)
-    resolved = {n: (np.asarray(getattr(sc, n)).tolist() if n in _SIM_ARRAYS
-                    else float(getattr(sc, n))) for n in _SIM_FIELDS}
-    return sc, resolved
+    return sc, sc.resolved()
 
 
 # ---------------------------------------------------------------------------

@@ -20,7 +20,7 @@ Geometry (body frame: x forward, y left, z up, origin at the centre of mass):
 
 The fan forces produce the body wrench, linear in the nine force components
 (:func:`wrench_matrix`, used by both :func:`linearize` and the simulator
-:mod:`lmpc_cli.plants.sim`):
+:mod:`lmpc_cli.vehicles.flying_platform.sim`):
 
 .. math::
     \\begin{bmatrix} F \\\\ M \\end{bmatrix} = W f, \\qquad
@@ -39,10 +39,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from . import frames, safe_yaml
-from .errors import ConfigError
-from .models import LinearModel, make_model
-from .validate import as_array, nonnegative, positive
+from ... import frames, safe_yaml
+from ...errors import ConfigError
+from ...models import LinearModel, make_model
+from ...validate import as_array, nonnegative, positive
 
 __all__ = [
     "FPParams", "default_params", "default_model", "params_from_mapping", "linearize",
