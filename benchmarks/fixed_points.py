@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 
-from lmpc_cli.baselines import make_controller
+from lmpc_cli.controllers import make as make_controller
 from lmpc_cli.config import load_config, write_config_variant
 from lmpc_cli.fly import FlyOptions, fly
 from lmpc_cli.generate import generate

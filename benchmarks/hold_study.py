@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lmpc_cli.baselines import make_controller
+from lmpc_cli.controllers import make as make_controller
 from lmpc_cli.config import load_config
 from lmpc_cli.fly import FlyOptions, fly
 from lmpc_cli.generate import generate

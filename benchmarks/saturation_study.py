@@ -28,7 +28,7 @@ import numpy as np
 from lmpc_cli import artifacts as art
 from lmpc_cli.compare import Recorded, flight_stats
 from lmpc_cli.config import load_config, write_config_variant
-from lmpc_cli.baselines import make_controller
+from lmpc_cli.controllers import make as make_controller
 from lmpc_cli.fly import FlyOptions, fly
 from lmpc_cli.generate import generate
 

@@ -21,7 +21,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from . import baselines, vehicles
+from . import controllers, vehicles
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .errors import ConfigError, LmpcError, RunTimeFailure
@@ -90,7 +90,7 @@ def make_plant(cfg: ExperimentConfig, plan: Plan, opts: FlyOptions):
                                linear=opts.plant == "linear")
 
 
-CONTROLLERS = baselines.CONTROLLERS
+CONTROLLERS = controllers.NAMES
 
 
 def state_limits(cfg: ExperimentConfig, n: int) -> np.ndarray:
@@ -164,16 +164,13 @@ def signal_reason(signum: int, when: str) -> str:
 def make_controller(name: str, plan: Plan, cfg: ExperimentConfig, solver: str | None = None):
     """The per-step controller named ``name`` for a plan.
 
-    ``pmpc`` is the parametrized MPC of Section IV (:class:`lmpc_cli.track.Tracker`);
-    ``dmpc`` (through cvxpy/OSQP), ``dmpc-osqp`` (OSQP called directly) and ``lqr``
-    are the baselines of :mod:`lmpc_cli.baselines`. Every
-    controller offers ``step(k, x0)`` returning an object with ``u0``,
-    ``iterations`` and ``converged``, and the plan's ``x_ref``, ``u_ref``.
+    The names and the factories are those of :data:`lmpc_cli.controllers.CONTROLLERS`
+    (``pmpc``: the parametrized MPC of Section IV; ``dmpc``, ``dmpc-osqp``, ``lqr``: the
+    baselines); every controller follows :class:`lmpc_cli.controllers.Controller`.
+    ``solver`` overrides the config's online solver (pmpc). ConfigError naming
+    ``--controller`` for an unknown name.
     """
-    if name not in CONTROLLERS:
-        raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
-    opts = {"solver": solver} if name == "pmpc" and solver else {}
-    return baselines.make_controller(name, plan, cfg, **opts)
+    return controllers.make(name, plan, cfg, solver=solver)
 
 
 def fly(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions,

@@ -178,3 +178,28 @@ class Tracker:
         self._warm = None
         if self.estimator is not None:
             self.estimator.reset()
+
+    def decision_variables(self) -> dict:
+        """``eta_x, eta_u``: n s + m s variables; n s equalities (6)/(41) plus n of (7);
+        m s_c two-sided bounds (8)."""
+        qp = self.qp
+        n, m, s = qp.n, qp.m, qp.s
+        return {"variables": n * s + m * s, "equalities": n * s + n, "inequalities": m * qp.s_c}
+
+
+def make_pmpc(plan: Plan, cfg, solver: str | None = None, **opts) -> Tracker:
+    """``pmpc`` of the controller registry: a :class:`Tracker` tuned from ``cfg.controller``.
+
+    Parameters
+    ----------
+    plan : the plan to track
+    cfg : an :class:`lmpc_cli.config.ExperimentConfig` (its Q, R, solver, tol, max_iter, s,
+        t_constraints, offset_free, offset_free_gain)
+    solver : overrides the config's solver when given (``lmpc fly --solver``)
+    **opts : override the Tracker's keyword arguments (e.g. ``offset_free``, ``s``)
+    """
+    c = cfg.controller
+    kw = {"solver": solver or c.solver, "tol": c.tol, "max_iter": c.max_iter, "s": c.s,
+          "t_constraints": c.t_constraints, "offset_free": c.offset_free,
+          "estimate_gain": c.offset_free_gain, **opts}
+    return Tracker(plan, c.Q, c.R, **kw)

@@ -1,4 +1,4 @@
-"""Baseline controllers (lmpc_cli.baselines) and the comparison (lmpc_cli.compare).
+"""Baseline controllers (lmpc_cli.controllers: dmpc, lqr), the registry and the comparison (lmpc_cli.compare).
 
 Layers: closed forms (dmpc with no active bound and the DARE terminal cost is
 the LQR law; the LQR gain is scipy's DARE gain), a cross-method check (dmpc's
@@ -17,15 +17,16 @@ import pytest
 import scipy.linalg
 
 from lmpc_cli import basis
-from lmpc_cli.baselines import (DMPC, LQR, decision_variables, horizon_steps, make_baseline, make_controller,
-                                plan_disturbance)
+from lmpc_cli.controllers import decision_variables, make as make_controller
+from lmpc_cli.controllers.dmpc import DMPC, horizon_steps, plan_disturbance
+from lmpc_cli.controllers.lqr import LQR
 from lmpc_cli.compare import Recorded, between_instants_violation, fly_controller, run_compare
 from lmpc_cli.config import write_config_variant
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.fly import FlyOptions, fly
 from lmpc_cli.generate import generate
-from lmpc_cli.learn import discretize
+from lmpc_cli.models import discretize
 from lmpc_cli.track import Tracker
 from tests.helpers import CONFIGS
 
@@ -187,16 +188,16 @@ def test_a_given_controller_flies_like_fly(short):
 
 
 def test_fly_builds_the_baselines_by_name(short):
-    """fly.fly's make_controller routes dmpc and lqr here (make_baseline)."""
+    """fly.fly's make_controller routes dmpc and lqr through the registry (controllers.make)."""
     _, cfg, plan = short
     fl = fly(plan, "0" * 64, cfg, FlyOptions(seed=4, controller="lqr"))
     assert fl.status == "completed" and fl.controller == "lqr" and fl.solver == "dare"
     m = plan.model
     assert np.all(fl.u >= m.u_min - 1e-12) and np.all(fl.u <= m.u_max + 1e-12)
-    d = make_baseline("dmpc", plan, cfg)  # flying it at N = 125 through cvxpy would take ~10 s here
+    d = make_controller("dmpc", plan, cfg)  # flying it at N = 125 through cvxpy would take ~10 s here
     assert isinstance(d, DMPC) and d.N == 125 and d.backend == "cvxpy"
-    with pytest.raises(ConfigError, match="expected a baseline"):
-        make_baseline("pmpc", plan, cfg)
+    with pytest.raises(ConfigError, match="^--controller: expected one of pmpc, dmpc, dmpc-osqp, lqr, got 'mpc'"):
+        make_controller("mpc", plan, cfg)
 
 
 def test_bad_options_name_the_culprit(short, tmp_path):

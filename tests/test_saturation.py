@@ -14,7 +14,7 @@ import scipy.linalg
 import scipy.optimize
 
 from lmpc_cli import basis
-from lmpc_cli.baselines import make_controller
+from lmpc_cli.controllers import make as make_controller
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.estimate import OffsetFree, steady_state_map

@@ -32,7 +32,7 @@ import scipy.linalg
 import scipy.special
 
 from lmpc_cli import basis
-from lmpc_cli.baselines import make_controller
+from lmpc_cli.controllers import make as make_controller
 from lmpc_cli.generate import generate
 from lmpc_cli.track import Tracker
 from tests.helpers import circle_variant

@@ -1,89 +1,37 @@
-r"""Baseline controllers for comparison with the parametrized MPC (Section IV).
+r"""The finite-horizon discrete MPC ``dmpc`` / ``dmpc-osqp`` (a baseline for Section IV).
 
-Two conventional controllers track the same plan as :class:`lmpc_cli.track.Tracker`
-on the same model, weights and input box, with exactly its interface:
+It tracks the same plan as :class:`lmpc_cli.track.Tracker` on the same model,
+weights and input box, with the same interface (:class:`lmpc_cli.controllers.Controller`):
 ``step(k, x0) -> result`` (fields ``u0`` clipped to the box, ``iterations``,
 ``converged``, ``status``), the attributes ``x_ref`` (K, n) and ``u_ref``
-(K, m), and ``reset()``. So a flight loop can use any of them.
+(K, m), and ``reset()``. The discretization and the cost (ZOH model, stage
+cost scaled by Ts, DARE terminal cost) are in :mod:`lmpc_cli.controllers.common`.
 
-Discretization. The continuous model (29) is sampled with a zero-order hold
-at the controller period Ts (:func:`lmpc_cli.learn.discretize`):
-
-.. math:: x[k+1] = A_d x[k] + B_d u[k] + G_d v[k].
-
-Cost. The stage cost is scaled by Ts, so that the sum approximates the same
-integral cost (11) that the parametrized problem (5) evaluates exactly:
-
-.. math::
-    J = \sum_{i=0}^{N-1} \frac{T_s}{2}\{(x_i - x_{r,i})^T Q (x_i - x_{r,i})
-        + (u_i - u_{r,i})^T R (u_i - u_{r,i})\}
-        + \frac12 (x_N - x_{r,N})^T P (x_N - x_{r,N}),
-
-with P the stabilizing solution of the discrete algebraic Riccati equation
-for ``(A_d, B_d, Ts Q, Ts R)`` (``scipy.linalg.solve_discrete_are``), i.e. the
-infinite-horizon cost-to-go of the unconstrained LQR that takes over after
-the horizon. (Scaling Q and R together by Ts leaves the LQR gain unchanged;
-it only makes P comparable with the stage costs.)
-
-:class:`DMPC` is the finite-horizon discrete MPC: N = round(N_pred T / Ts)
+:class:`DMPC`: N = round(N_pred T / Ts)
 steps (125 for Table I: the same 1.25 s as the parametrized prediction
 window), the box ``u_min <= u_i <= u_max`` at every step, references from the
 plan (``plan.x``, ``plan.u`` sampled every Ts, the last sample held beyond
 the plan's end) and, when the plan carries a learned disturbance, its
 prediction ``G_d v_{k+i}`` with v evaluated from the plan's eta_v along the
 horizon (eq. 30, shifted by eq. 27). Solved through cvxpy + OSQP (a DPP
-problem built once, warm started) or, with ``backend="osqp"``, by OSQP on the
+problem built once, warm started; ``dmpc``) or, with ``backend="osqp"``
+(``dmpc-osqp``), by OSQP on the
 same sparse QP directly, updating only the vectors q, l, u and warm starting
 from the previous solution shifted by one step.
-
-:class:`LQR` is the infinite-horizon discrete LQR with the same DARE:
-``u = u_ref[k] - K (x0 - x_ref[k])``, clipped to the box.
-
-:func:`decision_variables` counts the QP solved per step by each controller.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import time
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 import scipy.sparse as sp
 
-from . import basis
-from .artifacts import Plan
-from .errors import ConfigError, RunTimeFailure
-from .learn import discretize
-from .validate import as_array
-
-#: names accepted by :func:`make_controller`
-CONTROLLERS = ("pmpc", "dmpc", "dmpc-osqp", "lqr")
-
-
-@dataclasses.dataclass
-class StepResult:
-    """Outcome of one step of a baseline controller (the fields of ``SolveResult`` fly.py uses).
-
-    Attributes
-    ----------
-    status : ``"optimal"``, ``"inaccurate"``, ``"max_iter"``, ``"failed"`` or ``"law"`` (LQR)
-    u0 : (m,) input to apply now, deviation from hover, clipped to the box
-    iterations : int, solver iterations (0 for the LQR law)
-    u0_raw : (m,) the controller's own first input before clipping
-    solver_time : float, s, time inside the QP solver as it reports it (NaN if none)
-    """
-
-    status: str
-    u0: np.ndarray
-    iterations: int
-    u0_raw: np.ndarray
-    solver_time: float = float("nan")
-
-    @property
-    def converged(self) -> bool:
-        return self.status in ("optimal", "law")
+from .. import basis
+from ..artifacts import Plan
+from ..errors import ConfigError, RunTimeFailure
+from ..models import discretize
+from .common import StepResult, dare_terminal, weights
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -92,31 +40,6 @@ class StepResult:
 def horizon_steps(plan: Plan) -> int:
     """N = round(N_pred T / Ts): the steps covering the parametrized prediction window."""
     return max(int(round(plan.N_pred * plan.T / plan.Ts)), 1)
-
-
-def dare_terminal(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray,
-                  Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    r"""P and K of the discrete LQR with the stage cost scaled by Ts.
-
-    .. math::
-        P = A_d^T P A_d - A_d^T P B_d (T_s R + B_d^T P B_d)^{-1} B_d^T P A_d + T_s Q,
-        \qquad K = (T_s R + B_d^T P B_d)^{-1} B_d^T P A_d
-
-    Parameters
-    ----------
-    Ad : (n, n), Bd : (n, m) the ZOH model; Q : (n, n), R : (m, m) the weights of (28); Ts : s
-
-    Returns
-    -------
-    P : (n, n) cost-to-go matrix; K : (m, n) gain, ``u = -K x``
-    """
-    try:
-        P = scipy.linalg.solve_discrete_are(Ad, Bd, Ts * Q, Ts * R)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ConfigError(f"baselines: the discrete Riccati equation has no stabilizing solution ({exc})") from None
-    P = 0.5 * (P + P.T)
-    K = np.linalg.solve(Ts * R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
-    return P, K
 
 
 def plan_disturbance(plan: Plan) -> np.ndarray:
@@ -146,59 +69,6 @@ def plan_disturbance(plan: Plan) -> np.ndarray:
 def _padded(a: np.ndarray, extra: int) -> np.ndarray:
     """``a`` with its last row repeated ``extra`` times (hold beyond the plan's end)."""
     return np.vstack([a, np.repeat(a[-1:], extra, axis=0)])
-
-
-def _weights(plan: Plan, Q: Any, R: Any) -> tuple[np.ndarray, np.ndarray]:
-    n, m = plan.model.n, plan.model.m
-    Q = as_array(Q, "controller.Q", (n, n))
-    R = as_array(R, "controller.R", (m, m))
-    return 0.5 * (Q + Q.T), 0.5 * (R + R.T)
-
-
-# ----------------------------------------------------------------------------- LQR
-
-
-class LQR:
-    r"""Clipped infinite-horizon discrete LQR tracking the plan.
-
-    .. math:: u[k] = \mathrm{clip}(u_{ref}[k] - K (x_0 - x_{ref}[k]),\ u_{min},\ u_{max})
-
-    Parameters
-    ----------
-    plan : the ``lmpc.plan`` to track (model, Ts, plan.x, plan.u)
-    Q : (n, n), R : (m, m) the weights of (28)
-
-    Attributes
-    ----------
-    K : (m, n) gain; P : (n, n) DARE solution (stage cost scaled by Ts)
-    x_ref : (K, n) = plan.x; u_ref : (K, m) = plan.u
-    """
-
-    name = "lqr"
-    solver_name = "dare"
-
-    def __init__(self, plan: Plan, Q: Any, R: Any):
-        model = plan.model
-        self.plan = plan
-        self.Q, self.R = _weights(plan, Q, R)
-        self.Ts = plan.Ts
-        self.Ad, self.Bd, self.Gd = discretize(model.A, model.B, model.G, plan.Ts)
-        self.P, self.K = dare_terminal(self.Ad, self.Bd, self.Q, self.R, plan.Ts)
-        self.x_ref = plan.x
-        self.u_ref = plan.u
-        self.u_min, self.u_max = model.u_min, model.u_max
-        self._K_last = plan.t.size - 1
-
-    def step(self, k: int, x0: np.ndarray) -> StepResult:
-        """The clipped law at step k for the state estimate x0 (absolute, state units)."""
-        k = min(int(k), self._K_last)
-        raw = self.u_ref[k] - self.K @ (np.asarray(x0, dtype=float) - self.x_ref[k])
-        if not np.all(np.isfinite(raw)):
-            raise RunTimeFailure("lqr: the state estimate is not finite")
-        return StepResult("law", np.clip(raw, self.u_min, self.u_max), 0, raw)
-
-    def reset(self) -> None:
-        """Stateless; present for the Tracker interface."""
 
 
 # ----------------------------------------------------------------------------- DMPC
@@ -240,7 +110,7 @@ class DMPC:
         self.plan, self.N, self.backend = plan, int(N), backend
         self.name = "dmpc" if backend == "cvxpy" else "dmpc-osqp"
         self.solver_name = "cvxpy-osqp" if backend == "cvxpy" else "osqp"
-        self.Q, self.R = _weights(plan, Q, R)
+        self.Q, self.R = weights(plan, Q, R)
         self.Ts = plan.Ts
         self.Ad, self.Bd, self.Gd = discretize(model.A, model.B, model.G, plan.Ts)
         self.P, self.K_lqr = dare_terminal(self.Ad, self.Bd, self.Q, self.R, plan.Ts)
@@ -292,6 +162,12 @@ class DMPC:
             self._z = None
             self._y = None
             self._solver.warm_start(x=np.zeros(self._nz), y=np.zeros(self._nc))
+
+    def decision_variables(self) -> dict:
+        """``x_0..x_N, u_0..u_{N-1}``: (N+1) n + N m variables; (N+1) n equalities (initial
+        state and dynamics); N m two-sided bounds."""
+        n, m, N = self.plan.model.n, self.plan.model.m, self.N
+        return {"variables": (N + 1) * n + N * m, "equalities": (N + 1) * n, "inequalities": N * m}
 
     def _fallback(self, Ur: np.ndarray, status: str, it: int, t: float) -> StepResult:
         raw = Ur[0].copy()
@@ -405,76 +281,19 @@ class DMPC:
         return StepResult(status, np.clip(raw, self.u_min, self.u_max), it, raw, t)
 
 
-# ----------------------------------------------------------------------------- factory and counts
+# ----------------------------------------------------------------------------- the registry's factories
 
 
-def make_controller(name: str, plan: Plan, cfg, **opts: Any):
-    """The controller called ``name`` for ``plan``, tuned from the config's controller section.
+def make_dmpc(plan: Plan, cfg, solver: str | None = None, **opts: Any) -> DMPC:
+    """``dmpc`` of the registry: :class:`DMPC` through cvxpy + OSQP, the config's Q and R.
 
-    Parameters
-    ----------
-    name : ``"pmpc"`` (:class:`lmpc_cli.track.Tracker` with the config's solver),
-        ``"dmpc"`` (:class:`DMPC`, cvxpy), ``"dmpc-osqp"`` (:class:`DMPC`, OSQP directly)
-        or ``"lqr"`` (:class:`LQR`)
-    cfg : an :class:`lmpc_cli.config.ExperimentConfig` (its Q, R, solver, tol, max_iter)
-    **opts : passed to the constructor (e.g. ``horizon`` for dmpc, ``solver`` for pmpc)
+    ``solver`` is not used (the QP solver is OSQP); ``opts`` go to :class:`DMPC` (e.g. ``horizon``).
     """
     c = cfg.controller
-    if name == "pmpc":
-        from .track import Tracker
-
-        kw = {"solver": c.solver, "tol": c.tol, "max_iter": c.max_iter, "s": c.s,
-              "t_constraints": c.t_constraints, "offset_free": c.offset_free,
-              "estimate_gain": c.offset_free_gain, **opts}
-        return Tracker(plan, c.Q, c.R, **kw)
-    if name == "dmpc":
-        return DMPC(plan, c.Q, c.R, backend="cvxpy", **opts)
-    if name == "dmpc-osqp":
-        return DMPC(plan, c.Q, c.R, backend="osqp", **opts)
-    if name == "lqr":
-        return LQR(plan, c.Q, c.R, **opts)
-    raise ConfigError(f"controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+    return DMPC(plan, c.Q, c.R, backend="cvxpy", **opts)
 
 
-def make_baseline(name: str, plan: Plan, cfg, **opts: Any):
-    """A baseline (``dmpc``, ``dmpc-osqp`` or ``lqr``) for ``plan``, refusing ``pmpc``."""
-    if name not in ("dmpc", "dmpc-osqp", "lqr"):
-        raise ConfigError(f"controller: expected a baseline (dmpc, dmpc-osqp, lqr), got {name!r}")
-    return make_controller(name, plan, cfg, **opts)
-
-
-def decision_variables(controller: Any) -> dict:
-    """Size of the QP a controller solves per step.
-
-    - pmpc (:class:`lmpc_cli.track.Tracker`): ``eta_x, eta_u``: n s + m s
-      variables; n s equalities (6)/(41) plus n of (7); m s_c two-sided bounds (8).
-    - :class:`DMPC`: ``x_0..x_N, u_0..u_{N-1}``: (N+1) n + N m variables;
-      (N+1) n equalities (initial state and dynamics); N m two-sided bounds.
-    - :class:`LQR`: no optimization (0, 0, 0).
-
-    A wrapper exposing the controller as ``.inner`` is unwrapped.
-
-    Returns
-    -------
-    dict(variables=int, equalities=int, inequalities=int)
-    """
-    c = controller
-    while hasattr(c, "inner"):
-        c = c.inner
-    if isinstance(c, LQR):
-        return {"variables": 0, "equalities": 0, "inequalities": 0}
-    if isinstance(c, DMPC):
-        n, m, N = c.plan.model.n, c.plan.model.m, c.N
-        return {"variables": (N + 1) * n + N * m, "equalities": (N + 1) * n, "inequalities": N * m}
-    qp = getattr(c, "qp", None)
-    if qp is not None and hasattr(qp, "s_c"):
-        n, m, s = qp.n, qp.m, qp.s
-        return {"variables": n * s + m * s, "equalities": n * s + n, "inequalities": m * qp.s_c}
-    raise ConfigError(f"decision_variables: unknown controller type {type(c).__name__}")
-
-
-def solve_timed(controller: Any, k: int, x0: np.ndarray) -> tuple[Any, float]:
-    """One ``step`` and its wall time in s (for benchmarks)."""
-    t0 = time.perf_counter()
-    res = controller.step(k, x0)
-    return res, time.perf_counter() - t0
+def make_dmpc_osqp(plan: Plan, cfg, solver: str | None = None, **opts: Any) -> DMPC:
+    """``dmpc-osqp`` of the registry: :class:`DMPC` with OSQP called directly (see :func:`make_dmpc`)."""
+    c = cfg.controller
+    return DMPC(plan, c.Q, c.R, backend="osqp", **opts)
