@@ -100,6 +100,7 @@ import math
 import numpy as np
 import scipy.linalg
 
+from .. import basis
 from ..errors import ConfigError, RunTimeFailure
 from ..problem import QPStructure, SolveResult, StageData
 
@@ -116,6 +117,26 @@ _OPTIMAL, _MAXIT, _DEPENDENT, _NONFINITE, _INFEASIBLE, _BADSHAPE = 0, 1, 2, 3, 4
 
 #: a Cholesky pivot below this fraction of h_i is taken as linear dependence
 _PIVOT_TOL = 1e-10
+
+
+# --------------------------------------------------------------------------
+# the status rule (both kernels)
+
+
+def _final_code(code, res, gap, f, tol, bnorm):
+    """The stopping test of the module docstring on the returned point: ``_OPTIMAL`` if
+    ``res <= tol max(1, ||b||_inf)`` (``bnorm``) and ``gap <= tol max(1, f)``, else
+    ``_INFEASIBLE`` if the active-set phase certified it, else ``_MAXIT``."""
+    if res <= tol * bnorm and gap <= tol * max(1.0, f):
+        return _OPTIMAL
+    return _INFEASIBLE if code == _INFEASIBLE else _MAXIT
+
+
+def _status_name(code):
+    """The ``SolveResult.status`` of a final code."""
+    if code == _OPTIMAL:
+        return "optimal"
+    return "infeasible" if code == _INFEASIBLE else "max_iter"
 
 
 # --------------------------------------------------------------------------
@@ -152,8 +173,7 @@ def _eqp(G, hw, e, idx, val):
     return True, Lc, qW, u
 
 
-def _kernel(b, lb, ub, u_warm, use_warm, Linv, P, G, Aw, hw, max_iter, max_as, tol_w, tol_g,
-            restart):
+def _kernel(b, lb, ub, u_warm, use_warm, Linv, G, Aw, hw, max_iter, max_as, tol_w, tol_g, restart):
     """One solve in the q coordinates; see the module docstring.
 
     Returns (code, q, u, w, iterations, W): W is the working set when the
@@ -516,7 +536,8 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
             finite = False
     if not finite:
         return _NONFINITE, 0, np.inf, np.inf, np.inf, np.inf, eta_x, eta_u, u0, y
-    tol_g = tol * max(1.0, bmax)
+    bnorm = max(1.0, bmax)
+    tol_g = tol * bnorm
     tol_w = 1e-3 * tol
     e = np.empty(nw)
     _mvT(P, b, e)                      # e = A_w^T L^{-1} b
@@ -794,8 +815,7 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
     _recon(b, q, XqT, XbT, P, Linv, eta_x, y)
     z = np.empty(nx + nw)
     res, gap, f = _check(eta_x, w, y, b, AeqT, Hx, hx_diag, hx_is_diag, hw, z, gbuf)
-    ok = res <= tol_g and gap <= tol * max(1.0, f)
-    if done and exact and not ok:
+    if done and exact and _final_code(code, res, gap, f, tol, bnorm) != _OPTIMAL:
         # iterative refinement on the working set (rounding of an ill-conditioned
         # problem): the EQP of W for the right-hand side -(A_eq z - b), w'_W held
         bneg = np.empty(ny)
@@ -824,13 +844,9 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
             for i in range(ny):
                 y[i] += dy[i]
             res, gap, f = _check(eta_x, w, y, b, AeqT, Hx, hx_diag, hx_is_diag, hw, z, gbuf)
-            ok = res <= tol_g and gap <= tol * max(1.0, f)
-            if ok:
+            if _final_code(code, res, gap, f, tol, bnorm) == _OPTIMAL:
                 break
-    if ok:
-        code = _OPTIMAL
-    elif code != _INFEASIBLE:
-        code = _MAXIT
+    code = _final_code(code, res, gap, f, tol, bnorm)
     _mvT(FinvT, w, eta_u)
     _mvT(U0FT, w, u0)
     ur = np.empty(m)
@@ -841,7 +857,7 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
         eta_x[i] += exr[i]
     for i in range(nw):
         eta_u[i] += eur[i]
-    return code, it, res, gap, f, max(1.0, bmax), eta_x, eta_u, u0, y
+    return code, it, res, gap, f, bnorm, eta_x, eta_u, u0, y
 
 
 if HAVE_NUMBA:
@@ -853,6 +869,7 @@ if HAVE_NUMBA:
     _recon = _numba.njit(cache=True)(_recon)
     _check = _numba.njit(cache=True)(_check)
     _eqp_loops = _numba.njit(cache=True)(_eqp_loops)
+    _final_code = _numba.njit(cache=True)(_final_code)
     _solve_compiled = _numba.njit(cache=True)(_solve_loops)
 else:  # pragma: no cover
     _solve_compiled = None
@@ -970,7 +987,7 @@ class GFDGSolver:
                            self.AeqT, self.Hx, self._hx_diag, self._hx_is_diag, self.hw,
                            self._FinvT, self._U0FT, self._U0T, self.u_min, self.u_max,
                            self.max_iter, self.max_as, self.tol, self.restart)
-            _compile_once(self)
+            _compile_for(self)
         self._sizes = (nx, n, nw, nw, nx, nw)
 
     # ------------------------------------------------------------------
@@ -995,23 +1012,19 @@ class GFDGSolver:
         arrs = (data.b_dyn, data.b_0, data.lb, data.ub, data.eta_x_ref, data.eta_u_ref)
         if self._cargs is not None:
             use = warm is not None
-            try:
-                out = _solve_compiled(*arrs, warm if use else self._zeros_y, use, *self._cargs)
-            except TypeError:  # not float64 / contiguous / writable: copy (compilation is disabled)
+            wv = warm if use else self._zeros_y
+            if not _kernel_arrays(arrs + (wv,)):
+                # only the type the kernel was compiled for in __init__: no compilation in the loop
+                self._check_shapes(arrs, warm)
                 arrs = tuple(np.array(a, dtype=np.float64) for a in arrs)
-                wv = np.array(warm, dtype=np.float64) if use else self._zeros_y
-                out = _solve_compiled(*arrs, wv, use, *self._cargs)
+                wv = np.array(wv, dtype=np.float64)
+            out = _solve_compiled(*arrs, wv, use, *self._cargs)
             code, it, res, gap, f, bnorm, eta_x, eta_u, u0, y = out
             if code == _BADSHAPE:
                 self._check_shapes(arrs, warm)
             if code == _NONFINITE:
                 raise RunTimeFailure(_NONFINITE_MSG)
-            tol = self.tol
-            if res <= tol * bnorm and gap <= tol * (f if f > 1.0 else 1.0):
-                status = "optimal"
-            else:
-                status = "infeasible" if code == _INFEASIBLE else "max_iter"
-            return SolveResult(status, eta_x, eta_u, u0, it, res, y)
+            return SolveResult(_status_name(code), eta_x, eta_u, u0, it, res, y)
         self._check_shapes(arrs, warm)
         return self._solve_numpy(data, warm)
 
@@ -1025,9 +1038,7 @@ class GFDGSolver:
                               f"{self._zeros_y.shape} (the dual of a solve of the same problem)")
 
     def _status(self, code: int, res: float, gap: float, f: float, bnorm: float) -> str:
-        if res <= self.tol * bnorm and gap <= self.tol * max(1.0, f):
-            return "optimal"
-        return "infeasible" if code == _INFEASIBLE else "max_iter"
+        return _status_name(_final_code(code, res, gap, f, self.tol, bnorm))
 
     def _solve_numpy(self, data: StageData, warm: np.ndarray | None) -> SolveResult:
         b = np.concatenate((data.b_dyn, data.b_0))
@@ -1035,7 +1046,7 @@ class GFDGSolver:
         u_warm = self.Aw.T @ warm if use_warm else self._zeros_u
         bnorm = max(1.0, float(np.max(np.abs(b)))) if np.all(np.isfinite(b)) else np.inf
         code, q, u, w, it, W = _kernel(
-            b, data.lb, data.ub, u_warm, use_warm, self.Linv, self.P, self.G, self.Aw,
+            b, data.lb, data.ub, u_warm, use_warm, self.Linv, self.G, self.Aw,
             self.hw, self.max_iter, self.max_as, 1e-3 * self.tol, self.tol * bnorm, self.restart)
         if code == _NONFINITE:
             raise RunTimeFailure(_NONFINITE_MSG)
@@ -1113,8 +1124,6 @@ class GFDGSolver:
         return W @ dual
 
     def _shift_matrix(self, dt: float) -> np.ndarray:
-        from .. import basis
-
         qp = self.qp
         n, m, s = qp.n, qp.m, qp.s
         nx = n * s
@@ -1131,24 +1140,31 @@ _NONFINITE_MSG = ("solver gfdg: the stage data are not finite "
                   "(NaN or inf in the state estimate or the reference)")
 
 
-def _compile_once(solver: GFDGSolver) -> None:
-    """Compile (or load from the cache) the kernel now, then forbid new specializations.
+_FLOAT64 = np.dtype(np.float64)
 
-    A first solve in the control loop would otherwise pay the compilation;
-    and input arrays of another dtype or layout would trigger a new one.
-    With compilation disabled they raise TypeError, and :meth:`solve`
-    converts them instead.
+
+def _kernel_arrays(arrs: tuple) -> bool:
+    """Whether every array of ``arrs`` is of the one type the compiled kernel is called with:
+    1-D float64, C-contiguous, aligned, writable (numba types arrays by dtype, layout,
+    alignment and writability; any other would make it compile a new specialization)."""
+    for a in arrs:
+        if type(a) is not np.ndarray or a.dtype != _FLOAT64 or a.ndim != 1 or not a.flags.carray:
+            return False
+    return True
+
+
+def _compile_for(solver: GFDGSolver) -> None:
+    """Compile (or load from numba's cache, or find in memory) the kernel for this solver's
+    argument types now, by one solve of zero data.
+
+    A first solve in the control loop would otherwise pay the compilation (about 8 s, once
+    per machine; loading the cache takes a fraction of a second, once per process).
+    :meth:`GFDGSolver.solve` then calls the kernel with arrays of these types only
+    (:func:`_kernel_arrays`; it converts any other), so no compilation happens later.
+    Nothing is disabled: other callers of ``_solve_compiled`` are not affected.
     """
-    global _COMPILED
-    if _COMPILED:
-        return
     qp = solver.qp
     nx, nw = qp.n * qp.s, qp.m * qp.s
     z = np.zeros
     _solve_compiled(z(nx), z(qp.n), -np.ones(nw), np.ones(nw), z(nx), z(nw), solver._zeros_y,
                     False, *solver._cargs)
-    _solve_compiled.disable_compile()
-    _COMPILED = True
-
-
-_COMPILED = False
