@@ -188,7 +188,9 @@ class Tracker:
 
 
 def make_pmpc(plan: Plan, cfg, solver: str | None = None, **opts) -> Tracker:
-    """``pmpc`` of the controller registry: a :class:`Tracker` tuned from ``cfg.controller``.
+    """The parametrized MPC (28)/(41).
+
+    ``pmpc`` of the controller registry: a :class:`Tracker` tuned from ``cfg.controller``.
 
     Parameters
     ----------

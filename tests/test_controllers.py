@@ -55,6 +55,10 @@ class FeedForward:
 
 
 def make_feedforward(plan, cfg, solver=None, **opts):
+    """Feed-forward of the plan's input.
+
+    The toy controller of tests/test_controllers.py (no feedback).
+    """
     return FeedForward(plan, **opts)
 
 
@@ -71,6 +75,9 @@ def test_registry_names_and_errors(short):
         c = controllers.make(name, plan, cfg)
         assert isinstance(c, controllers.Controller), name
         assert set(controllers.decision_variables(c)) == {"variables", "equalities", "inequalities"}
+    assert [controllers.summary(n) for n in controllers.NAMES] == [
+        "The parametrized MPC (28)/(41)", "Discrete finite-horizon MPC, cvxpy/OSQP", "The same QP, OSQP directly",
+        "Clipped LQR"]
     pm = controllers.make("pmpc", plan, cfg)
     assert isinstance(pm, Tracker) and pm.solver_name == cfg.controller.solver
     assert controllers.make("pmpc", plan, cfg, solver="cvxpy").solver_name == "cvxpy"
@@ -83,6 +90,7 @@ def test_a_controller_registered_at_run_time_flies(short, monkeypatch):
     cfg, plan = short
     monkeypatch.setitem(controllers.CONTROLLERS, "feedforward", make_feedforward)
     c = controllers.make("feedforward", plan, cfg, scale=1.0)
+    assert controllers.summary("feedforward") == "Feed-forward of the plan's input"
     assert isinstance(c, controllers.Controller)
     fl = fly.fly(plan, "0" * 64, cfg, fly.FlyOptions(plant="linear", controller="feedforward", ideal=True))
     assert fl.status == "completed" and fl.controller == "feedforward" and fl.solver == "none"

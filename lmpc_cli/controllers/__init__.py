@@ -6,8 +6,9 @@ OSQP called directly) and ``lqr`` (clipped discrete LQR) are the baselines it is
 with (:mod:`.dmpc`, :mod:`.lqr`, what they share in :mod:`.common`).
 
 Adding a controller is one module with a class following :class:`Controller` and a factory
-``make_x(plan, cfg, solver=None, **opts)``, plus one line in :data:`CONTROLLERS`; the CLI's
-``--controller``, ``lmpc compare`` and :func:`make` take the names from here.
+``make_x(plan, cfg, solver=None, **opts)`` (its docstring's first line is the controller's
+:func:`summary`), plus one line in :data:`CONTROLLERS`; the CLI's ``--controller``,
+``lmpc compare`` and :func:`make` take the names from here.
 """
 
 from __future__ import annotations
@@ -86,6 +87,14 @@ def make(name: str, plan: Plan, cfg, solver: str | None = None, **opts: Any) -> 
     if factory is None:
         raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
     return factory(plan, cfg, solver=solver, **opts)
+
+
+def summary(name: str) -> str:
+    """What the controller ``name`` is, in a few words (for the CLI help): the first line of its
+    factory's docstring, without the final period (``""`` if it has none)."""
+    doc = (CONTROLLERS[name].__doc__ or "").strip()
+    first = doc.splitlines()[0].strip() if doc else ""
+    return first[:-1] if first.endswith(".") else first
 
 
 def decision_variables(controller: Any) -> dict:

@@ -285,8 +285,9 @@ class DMPC:
 
 
 def make_dmpc(plan: Plan, cfg, solver: str | None = None, **opts: Any) -> DMPC:
-    """``dmpc`` of the registry: :class:`DMPC` through cvxpy + OSQP, the config's Q and R.
+    """Discrete finite-horizon MPC, cvxpy/OSQP.
 
+    ``dmpc`` of the registry: :class:`DMPC` through cvxpy + OSQP, the config's Q and R;
     ``solver`` is not used (the QP solver is OSQP); ``opts`` go to :class:`DMPC` (e.g. ``horizon``).
     """
     c = cfg.controller
@@ -294,6 +295,9 @@ def make_dmpc(plan: Plan, cfg, solver: str | None = None, **opts: Any) -> DMPC:
 
 
 def make_dmpc_osqp(plan: Plan, cfg, solver: str | None = None, **opts: Any) -> DMPC:
-    """``dmpc-osqp`` of the registry: :class:`DMPC` with OSQP called directly (see :func:`make_dmpc`)."""
+    """The same QP, OSQP directly.
+
+    ``dmpc-osqp`` of the registry: :class:`DMPC` with OSQP called directly (see :func:`make_dmpc`).
+    """
     c = cfg.controller
     return DMPC(plan, c.Q, c.R, backend="osqp", **opts)

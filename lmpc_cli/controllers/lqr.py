@@ -66,6 +66,9 @@ class LQR:
 
 
 def make_lqr(plan: Plan, cfg, solver: str | None = None, **opts: Any) -> LQR:
-    """``lqr`` of the registry: the config's Q and R (``solver`` is not used: no QP)."""
+    """Clipped LQR.
+
+    ``lqr`` of the registry: the config's Q and R (``solver`` is not used: no QP).
+    """
     c = cfg.controller
     return LQR(plan, c.Q, c.R, **opts)
