@@ -26,6 +26,7 @@ from .benchmarks.scaling import format_scaling, plot_scaling, scaling_bench
 from .compare import compare_markdown, run_compare
 from .config import load_config, write_config_variant
 from .controllers import NAMES as CONTROLLERS
+from .controllers import summary
 from .errors import ConfigError, LmpcError, RunTimeFailure
 from .fly import tracking_errors
 from .metrics import median_p99
@@ -124,16 +125,16 @@ def _either(names: list[str], last: str) -> str:
     return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} {last} {names[-1]}"
 
 
-#: what each controller is, for the help of ``lmpc fly --controller`` (the names and their
-#: order come from :data:`lmpc_cli.controllers.NAMES`)
-_CONTROLLER_HELP = {"pmpc": "the parametrized MPC (28)/(41)",
-                    "dmpc": "discrete finite-horizon MPC, cvxpy/OSQP",
-                    "dmpc-osqp": "OSQP directly", "lqr": "clipped LQR"}
-
-
 def _controller_help() -> str:
-    said = [f"'{n}'" + (f" ({_CONTROLLER_HELP[n]})" if n in _CONTROLLER_HELP else "") for n in CONTROLLERS]
-    return f"{said[0]}, or the baselines {_either(said[1:], 'and')}." if len(said) > 1 else f"{said[0]}."
+    """``lmpc fly --controller``'s help: the names of :data:`lmpc_cli.controllers.NAMES`, each with
+    its :func:`lmpc_cli.controllers.summary`; the first is the paper's, the others its baselines."""
+    def said(name: str) -> str:
+        what = summary(name)
+        what = what[:1].lower() + what[1:] if what[1:2].islower() else what
+        return f"'{name}'" + (f" ({what})" if what else "")
+
+    first, *rest = [said(n) for n in CONTROLLERS]
+    return f"{first}, or the baselines {_either(rest, 'and')}." if rest else f"{first}."
 
 
 CONTROLLER_HELP = _controller_help()
