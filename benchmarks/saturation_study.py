@@ -31,6 +31,7 @@ from lmpc_cli.config import load_config, write_config_variant
 from lmpc_cli.controllers import make as make_controller
 from lmpc_cli.fly import FlyOptions, fly
 from lmpc_cli.generate import generate
+from lmpc_cli.stages import flight_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -80,7 +81,7 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "lmpc_saturation_cache.json")
     args = ap.parse_args()
     cfg0 = load_config(args.config)
-    seed = cfg0.seed * 1000 + 1 if args.seed is None else args.seed
+    seed = flight_seed(cfg0, 1) if args.seed is None else args.seed
     pmpc_opts = {k: v for k, v in (("s", args.s), ("t_constraints", args.t_constraints),
                                    ("offset_free", args.offset_free)) if v is not None}
     cache = json.loads(args.cache.read_text()) if args.cache.exists() else {}
