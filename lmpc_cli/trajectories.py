@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -115,13 +115,7 @@ class Trajectory:
 
         ``source`` (the config file) prefixes every error message, a trajectory file's too.
         """
-        if source is None:
-            return self._desired(state_names)
-        try:
-            return self._desired(state_names)
-        except LmpcError as exc:  # a trajectory file's refusals (ArtifactError) too
-            msg = str(exc)
-            raise ConfigError(msg if msg.startswith(str(source)) else f"{source}: {msg}") from None
+        return _prefixed(source, lambda: self._desired(state_names))
 
     def _desired(self, state_names: tuple[str, ...]) -> Desired:
         where = self.where
@@ -189,11 +183,16 @@ def desired_from_mapping(cfg: Mapping[str, Any], state_names: tuple[str, ...],
 
     ``source`` (the config file) prefixes every error message, a trajectory file's too.
     """
+    return _prefixed(source, lambda: trajectory_from_mapping(cfg, base_dir, where).desired(state_names))
+
+
+def _prefixed(source: str | None, build: Callable[[], Desired]) -> Desired:
+    """``build()``, its errors prefixed by ``source`` (once) and raised as ConfigError."""
     if source is None:
-        return trajectory_from_mapping(cfg, base_dir, where).desired(state_names)
+        return build()
     try:
-        return trajectory_from_mapping(cfg, base_dir, where).desired(state_names)
-    except LmpcError as exc:
+        return build()
+    except LmpcError as exc:  # a trajectory file's refusals (ArtifactError) too
         msg = str(exc)
         raise ConfigError(msg if msg.startswith(str(source)) else f"{source}: {msg}") from None
 

@@ -32,22 +32,7 @@ from ..errors import ConfigError
 from ..models import LinearModel
 from . import flying_platform, linear, point_mass
 from .linear import LinearPlant, LinearSimulation
-
-
-class Plant(Protocol):
-    """What a flight loop steps (the state and input in the model's order, units, deviations)."""
-
-    def reset(self, x0: Any = None) -> None: ...
-
-    def step(self, u_dev: Any, Ts: float) -> None: ...
-
-    def measure(self) -> Any: ...
-
-    @property
-    def true_state(self) -> Any: ...
-
-    @property
-    def applied_input(self) -> Any: ...
+from .plant import Plant
 
 
 class Simulation(Protocol):

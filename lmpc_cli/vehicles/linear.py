@@ -24,8 +24,9 @@ import scipy.linalg
 from ..errors import ConfigError, RunTimeFailure
 from ..models import LinearModel, discretize, make_model
 from ..validate import as_array, nonnegative
+from .plant import StatePlant
 
-class LinearPlant:
+class LinearPlant(StatePlant):
     """dx/dt = A x + B sat(u) + G v, integrated exactly over each step.
 
     A step of the period ``Ts`` uses the zero-order-hold matrices (32) of that period. A step
@@ -108,21 +109,6 @@ class LinearPlant:
             self._t += q * self.QUANTUM
         if not np.all(np.isfinite(self._x)):
             raise RunTimeFailure("linear plant state became non-finite")
-
-    def measure(self) -> np.ndarray:
-        return self._x + self.noise_std * self.rng.standard_normal(self._x.size)
-
-    @property
-    def true_state(self) -> np.ndarray:
-        return self._x.copy()
-
-    @property
-    def applied_input(self) -> np.ndarray:
-        return self._u.copy()
-
-    @property
-    def t(self) -> float:
-        return self._t
 
 
 def _broadcast(value, size: int, name: str) -> np.ndarray:

@@ -33,6 +33,7 @@ from .. import frames
 from ..errors import ConfigError, LmpcError, RunTimeFailure
 from ..models import LinearModel, make_model
 from ..validate import as_array, nonnegative, positive
+from .plant import StatePlant
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz")
 STATE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s")
@@ -77,14 +78,14 @@ class SimConfig:
                 for f in dataclasses.fields(self)}
 
 
-class Simulator:
+class Simulator(StatePlant):
     """The nonlinear point mass (see the module); ``seed`` seeds the measurement noise."""
 
     def __init__(self, model: LinearModel, cfg: SimConfig, seed: int = 0) -> None:
         self.model, self.cfg = model, cfg
         self._d = np.asarray(cfg.disturbance, dtype=float)
-        self._noise = np.repeat([cfg.noise_position, cfg.noise_velocity], 3)
-        self._rng = np.random.default_rng(seed)
+        self.noise_std = np.repeat([cfg.noise_position, cfg.noise_velocity], 3)
+        self.rng = np.random.default_rng(seed)
         self.reset()
 
     def reset(self, x0: np.ndarray | None = None) -> None:
@@ -115,20 +116,6 @@ class Simulator:
             raise RunTimeFailure(f"point mass at t = {self._t:.3f} s: state became non-finite")
         self._x = x
 
-    def measure(self) -> np.ndarray:
-        return self._x + self._noise * self._rng.standard_normal(6)
-
-    @property
-    def true_state(self) -> np.ndarray:
-        return self._x.copy()
-
-    @property
-    def applied_input(self) -> np.ndarray:
-        return self._u.copy()
-
-    @property
-    def t(self) -> float:
-        return self._t
 
 
 class PointMass:
