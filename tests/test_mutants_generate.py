@@ -171,3 +171,334 @@ def test_kkt_solve_and_rank_deficiency():
     assert e2 is not None
     np.testing.assert_allclose(C2 @ e2, [1.0, 1.0], atol=1e-9)
     np.testing.assert_allclose((H @ e2 + f) - C2.T @ np.linalg.lstsq(C2.T, H @ e2 + f, rcond=None)[0], 0, atol=1e-8)
+
+
+# ----------------------------------------------------------------------------- generate() itself
+# Every test below generates its own plan: mutmut runs, for a mutant, only the tests that called
+# the mutated function, and a module fixture counts as called by its first test only.
+
+
+def _mats(model, s, lam):
+    """A_x, B_u, G_v of (10)/(31), E0/ET/U0/UT of (7), written here from the model."""
+    M = basis.M_lambda(s, lam)
+    n, m = model.n, model.m
+    A_x = np.kron(model.A, np.eye(s)) - np.kron(np.eye(n), M.T)
+    t0, tT = basis.tau(0.0, s, lam), basis.tau
+    return A_x, np.kron(model.B, np.eye(s)), np.kron(model.G, np.eye(s)), t0, tT
+
+
+def test_file_trajectory_shorter_than_T_relative_path_no_offset_state(tmp_path, monkeypatch):
+    """A CSV beside the config (relative path, resolved against the config's folder, not the
+    working directory), 0.04 s long (< T: one interval), specifying only vx (no offset state:
+    x_b = 0) and moving from the first sample on: (24) starts at its first sample."""
+    (tmp_path / "cfgdir").mkdir()
+    (tmp_path / "cfgdir" / "v.csv").write_text("t,vx\n0,0.1\n0.02,0.2\n0.04,0.15\n")
+    p = write_config(tmp_path / "cfgdir", CONFIGS / "circle.yaml",
+                     trajectory={"kind": "file", "path": "v.csv", "lead_in": 0.0, "lead_out": 0.0},
+                     generation={"Q_bar": {"vx": 1.0e4}})
+    cfg = load_config(p)
+    monkeypatch.chdir(tmp_path)  # v.csv is not in the working directory
+    plan = gen.generate(cfg)
+    model, s, lam, T = plan.model, plan.s, plan.lam, plan.T
+    assert plan.N == 1  # ceil(0.04 / 0.05) = 1
+    assert plan.t.size == int(round(T / plan.Ts)) and plan.t[-1] == pytest.approx(T - plan.Ts)
+    np.testing.assert_array_equal(plan.x_b, 0.0)
+    ivx = model.state_names.index("vx")
+    # (24): x(0) = x_des(0) with x_des = 0 for the unspecified states
+    x0 = np.zeros(model.n)
+    x0[ivx] = 0.1
+    np.testing.assert_allclose(plan.eta_x[0].reshape(model.n, s) @ basis.tau(0.0, s, lam), x0, atol=1e-10)
+    w = np.zeros(model.n)
+    w[ivx] = 1.0e4
+    np.testing.assert_array_equal(plan.desired_weight, w)
+    assert np.isnan(plan.desired_x[:, 0]).all() and plan.desired_x[0, ivx] == 0.1
+
+
+def test_duration_a_multiple_of_T_and_explicit_instants(tmp_path):
+    """N = ceil(duration / T) for a duration of exactly 4 T (no extra interval from rounding);
+    explicit constraint instants (3 of them for s = 5) give the box (23) at those instants."""
+    t_c = [0.0, 0.02, 0.045]
+    (tmp_path / "p.csv").write_text("t,x,y\n0,0,0\n0.1,0.002,0.001\n0.2,0.003,0.0\n")
+    cfg = load_config(write_config(tmp_path, CONFIGS / "circle.yaml",
+                                   trajectory={"kind": "file", "path": str(tmp_path / "p.csv"),
+                                               "lead_in": 0.0, "lead_out": 0.0},
+                                   basis={"t_constraints": t_c}))
+    plan = gen.generate(cfg)
+    assert plan.N == 4 and plan.t.size == 20
+    np.testing.assert_allclose(plan.t, np.arange(20) * 0.01, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(plan.t_constraints, t_c)
+    assert plan.t_constraints_rule == "explicit"
+    assert plan.T == 0.05 and plan.N_pred == 25 and plan.Ts == 0.01 and plan.s == 5 and plan.lam == 5.0
+    assert plan.config_yaml == cfg.to_yaml()
+    np.testing.assert_array_equal(plan.desired_t, plan.t)
+    assert plan.desired_t is not plan.t
+    np.testing.assert_allclose(plan.desired_x[:, :2], np.stack([np.interp(plan.t, [0, 0.1, 0.2], [0, 0.002, 0.003]),
+                                                                 np.interp(plan.t, [0, 0.1, 0.2], [0, 0.001, 0])], 1))
+    assert np.isnan(plan.desired_x[:, 2:]).all()
+    st = plan.stats
+    assert st["box_violation_instants"] <= 1e-12
+    assert (st["t_task_start"], st["t_task_end"]) == (0.0, pytest.approx(0.2))
+    assert st["learned"] is False and st["beta"] == cfg.generation.beta
+
+
+def _learned_for(cfg, seed=40, scale=0.05):
+    from lmpc_cli import artifacts as art
+    from lmpc_cli.trajectories import desired_from_mapping
+
+    model, b, Ts = cfg.model, cfg.basis, cfg.controller.Ts
+    d = desired_from_mapping(cfg.trajectory, model.state_names)
+    N = int(np.ceil(d.duration / cfg.generation.T - 1e-9))
+    K = N * int(round(cfg.generation.T / Ts))
+    N_v = int(np.ceil(K * Ts / cfg.learning.T_v - 1e-9))
+    eta_v = scale * np.random.default_rng(seed).standard_normal((N_v, model.nv * b.s))
+    return art.Learned(trial=1, T_v=cfg.learning.T_v, r=cfg.learning.r, flight_sha256="0" * 64, G=model.G,
+                       v_mean=np.zeros((K, model.nv)), v_var=np.zeros((K, model.nv, model.nv)),
+                       eta_v=eta_v, s=b.s, lam=b.lam, Ts=Ts, model_fingerprint=model.fingerprint(),
+                       config_yaml=cfg.to_yaml())
+
+
+def test_plan_with_a_learned_disturbance_meets_40_24_21_22(tmp_path):
+    """One plan with a learned eta_v, all in one test: eta_v,j the fit shifted by (27), (40) with
+    G kron I_s, (24) at j = 0 with the disturbance's share, (21)-(22), offsets, stats."""
+    import scipy.linalg
+
+    from lmpc_cli.trajectories import desired_from_mapping
+    from tests.conftest import circle_variant
+
+    cfg = circle_variant(tmp_path, period=1.5, lead_in=0.2, lead_out=0.2)
+    lr = _learned_for(cfg)
+    seen = []
+    plan = gen.generate(cfg, learned=lr, progress=lambda a, b: seen.append((a, b)))
+    model, s, lam, T, N = plan.model, plan.s, plan.lam, plan.T, plan.N
+    n, m, nv = model.n, model.m, model.nv
+    assert N < gen.PROGRESS_STEPS and seen == [(k, N) for k in range(1, N + 1)]  # every interval
+    A_x, B_u, G_v, t0, tau = _mats(model, s, lam)
+    M = basis.M_lambda(s, lam)
+    for j in range(N):
+        p = min(int(np.floor(j * T / lr.T_v + 1e-9)), lr.eta_v.shape[0] - 1)
+        want = np.kron(np.eye(nv), scipy.linalg.expm(M.T * (j * T - p * lr.T_v))) @ lr.eta_v[p]
+        np.testing.assert_allclose(plan.eta_v[j], want, rtol=1e-10, atol=1e-13)
+        r = A_x @ plan.eta_x[j] + B_u @ plan.eta_u[j] + G_v @ plan.eta_v[j]
+        assert np.max(np.abs(r)) <= 1e-9 * max(np.max(np.abs(plan.eta_x[j])), 1e-3)
+    E0, ET = np.kron(np.eye(n), t0[None, :]), np.kron(np.eye(n), tau(T, s, lam)[None, :])
+    U0, UT = np.kron(np.eye(m), t0[None, :]), np.kron(np.eye(m), tau(T, s, lam)[None, :])
+    assert np.max(np.abs(E0 @ (G_v @ plan.eta_v[0]))) > 1e-3  # the disturbance moves x(0) in (24)
+    np.testing.assert_allclose(E0 @ plan.eta_x[0] + plan.x_b[0], 0.0, atol=1e-10)  # (24): starts at rest
+    for j in range(1, N):
+        np.testing.assert_allclose(E0 @ plan.eta_x[j] + plan.x_b[j], ET @ plan.eta_x[j - 1] + plan.x_b[j - 1],
+                                   atol=1e-9)
+        np.testing.assert_allclose(U0 @ plan.eta_u[j], UT @ plan.eta_u[j - 1], atol=1e-9)
+    W = plan.N_pred * T
+    d = desired_from_mapping(cfg.trajectory, model.state_names)
+    off = [model.state_names.index(c) for c in ("x", "y", "z", "yaw")]
+    for j in range(N):
+        np.testing.assert_allclose(plan.x_b[j, off], d.at(np.array([j * T + W]))[0, off], atol=1e-12)
+    assert plan.stats["learned"] is True
+
+
+def test_intervals_with_active_box_are_counted(tmp_path):
+    """stats['intervals_with_active_box']: the intervals whose sampled input (23) touches a bound
+    (a 1 s circle: the box binds on both sides, on a few intervals; the bounds hold there)."""
+    from tests.conftest import circle_variant
+
+    cfg = circle_variant(tmp_path, period=1.0, lead_in=0.2, lead_out=0.2)
+    plan = gen.generate(cfg)
+    m = cfg.model.m
+    F = np.kron(np.eye(m), np.atleast_2d(basis.tau(cfg.basis.t_c, cfg.basis.s, cfg.basis.lam)))
+    w = plan.eta_u @ F.T
+    lb, ub = np.repeat(cfg.model.u_min, F.shape[0] // m), np.repeat(cfg.model.u_max, F.shape[0] // m)
+    assert np.all(w <= ub + 1e-9) and np.all(w >= lb - 1e-9)
+    at_lb, at_ub = np.abs(w - lb) <= 1e-7, np.abs(w - ub) <= 1e-7
+    assert np.any(at_lb) and np.any(at_ub)  # both sides bind
+    count = int(np.sum(np.any(at_lb | at_ub, axis=1)))
+    assert 0 < count < plan.N
+    assert plan.stats["intervals_with_active_box"] == count
+    st = gen.verify_plan(plan)
+    assert st["box_violation_instants"] <= 1e-9 and st["state_continuity"] <= 1e-9
+
+
+# ----------------------------------------------------------------------------- check_learned
+
+
+def test_check_learned_refuses_each_mismatch_alone(tmp_path):
+    from lmpc_cli.errors import ArtifactError
+    from tests.conftest import circle_variant
+
+    cfg = circle_variant(tmp_path, period=1.5, lead_in=0.2, lead_out=0.2)
+    lr = _learned_for(cfg)
+    K = lr.v_mean.shape[0]
+    gen.check_learned(lr, cfg, K)  # the matching estimate is accepted
+    rep = dataclasses.replace
+    G2 = lr.G.copy()
+    G2[0, 0] += 1e-3
+    for bad in (rep(lr, model_fingerprint="0" * 16),  # another model, same G
+                rep(lr, G=G2),  # same fingerprint, G changed
+                rep(lr, G=np.hstack([lr.G, np.zeros((lr.G.shape[0], 1))]))):  # G of another shape
+        with pytest.raises(ArtifactError, match=r"^disturbance: learned for another model"):
+            gen.check_learned(bad, cfg, K)
+    with pytest.raises(ArtifactError, match=r"^disturbance: learned with s=4, lambda=5; this config has s=5"):
+        gen.check_learned(rep(lr, s=4), cfg, K)
+    with pytest.raises(ArtifactError, match=r"^disturbance: learned with s=5, lambda=5\.5; this config has s=5, "
+                                            r"lambda=5$"):
+        gen.check_learned(rep(lr, lam=5.5), cfg, K)
+    gen.check_learned(rep(lr, lam=5.0 * (1 + 1e-12)), cfg, K)  # isclose, not equality
+    with pytest.raises(ArtifactError, match=r"^disturbance: learned at Ts=0\.02, this config has Ts=0\.01$"):
+        gen.check_learned(rep(lr, Ts=0.02), cfg, K)
+    with pytest.raises(ArtifactError, match=rf"^disturbance: learned on a trajectory of {K} samples, this plan "
+                                            rf"has {K + 1}$"):
+        gen.check_learned(lr, cfg, K + 1)
+    # generate() passes K = N T / Ts samples: one sample fewer is refused there
+    short = rep(lr, v_mean=lr.v_mean[:-1], v_var=lr.v_var[:-1])
+    with pytest.raises(ArtifactError, match=rf"of {K - 1} samples, this plan has {K}$"):
+        gen.generate(cfg, learned=short)
+
+
+# ----------------------------------------------------------------------------- _diagnose
+
+
+class _Names:
+    input_names = ("ux", "uy")
+    input_units = ("N", "Nm")
+
+
+def _box4():
+    # 2 inputs x 2 instants, F = I: entry k = (input, instant) = divmod(k, 2); box [-1, 3]
+    return np.eye(4), np.full(4, -1.0), np.full(4, 3.0), np.array([0.0123, 0.4567])
+
+
+@pytest.mark.parametrize("k,dk,msg", [
+    (1, 5.0, "ux at t_i = 0.457 s needs 2 N beyond u_max"),
+    (2, -4.0, "uy at t_i = 0.012 s needs 3 Nm beyond u_min"),
+    (3, 3.5, "uy at t_i = 0.457 s needs 0.5 Nm beyond u_max"),
+])
+def test_diagnose_names_the_binding_input_instant_and_side(k, dk, msg):
+    """min sum(slack) s.t. C x = d, lb - slack <= F x <= ub + slack: the entry needing slack is named."""
+    F, lb, ub, t_c = _box4()
+    C = np.eye(4)[k:k + 1]
+    out = gen._diagnose(C, np.array([dk]), F, lb, ub, 7, 0.35, _Names, t_c, np.eye(4))
+    assert out == f"interval j=7 (t = 0.350 s) is infeasible: the input box (23) binds: {msg}"
+
+
+def test_diagnose_continuity_and_ill_conditioning():
+    F, lb, ub, t_c = _box4()
+    C = np.vstack([np.eye(4)[0], np.eye(4)[0]])
+    out = gen._diagnose(C, np.array([0.0, 1.0]), F, lb, ub, 2, 0.1, _Names, t_c, np.eye(4))
+    assert out == ("interval j=2 (t = 0.100 s) is infeasible: the continuity constraints (21)-(22)/(24) "
+                   "cannot be met by the model")
+    H = np.diag([1.0, 1e3, 1.0, 2.0])
+    out = gen._diagnose(np.eye(4)[:1], np.array([2.5]), F, lb, ub, 3, 0.15, _Names, t_c, H)
+    assert out == ("interval j=3 (t = 0.150 s): the fit (19) is numerically ill-conditioned (Hessian "
+                   "condition number 1.0e+03); reduce basis.s or generation.beta")
+
+
+# ----------------------------------------------------------------------------- _solve_interval
+
+
+def _qp_optimum(H, f, C, d, F, lb, ub):
+    """The box-constrained QP solved by enumerating active sets: the cheapest feasible KKT point."""
+    import itertools
+
+    best = None
+    for act in itertools.product((0, 1, 2), repeat=F.shape[0]):
+        rows, rhs = [C], [d]
+        for i, a in enumerate(act):
+            if a:
+                rows.append(F[i:i + 1])
+                rhs.append((lb if a == 1 else ub)[i:i + 1])
+        A, b = np.vstack(rows), np.concatenate(rhs)
+        if A.shape[0] > H.shape[0] or np.linalg.matrix_rank(A) < A.shape[0]:
+            continue
+        k = A.shape[0]
+        sol = np.linalg.solve(np.block([[H, A.T], [A, np.zeros((k, k))]]), np.r_[-f, b])
+        e, mult = sol[:H.shape[0]], sol[H.shape[0] + C.shape[0]:]
+        w = F @ e
+        if np.all(w <= ub + 1e-12) and np.all(w >= lb - 1e-12):
+            c = 0.5 * e @ H @ e + f @ e
+            if best is None or c < best[0] - 1e-14:
+                free = np.array([a == 0 for a in act])
+                slack = np.minimum(ub - w, w - lb)[free]
+                margin = min(np.min(np.abs(mult), initial=1.0), np.min(slack, initial=1.0))
+                best = (c, e, margin)
+    return best[1], best[2]  # the optimum, and how far it is from a degenerate active set
+
+
+def _random_qps(n_problems=12, seed=1):
+    rng = np.random.default_rng(seed)
+    for i in range(n_problems):
+        A = rng.standard_normal((5, 5))
+        H = A @ A.T + np.eye(5)
+        f = (0.3 if i % 2 else 3.0) * rng.standard_normal(5)
+        Qo = np.linalg.qr(rng.standard_normal((5, 5)))[0]  # [C; F] well conditioned
+        F, C, d = Qo[:4], Qo[4:] + 0.3 * Qo[:1], rng.standard_normal(1)
+        yield H, f, C, d, F, -rng.uniform(0.2, 1.0, 4), rng.uniform(0.2, 1.0, 4)
+
+
+def test_solve_interval_is_the_exact_box_qp_optimum(monkeypatch):
+    """Against the active-set enumeration: the polished solution is exact (1e-10), meets C e = d
+    and the box; with the box inactive it is the single KKT solve of the docstring."""
+    calls = []
+    kkt = gen._kkt
+    monkeypatch.setattr(gen, "_kkt", lambda *a: calls.append(1) or kkt(*a))
+    n_active = n_small = 0
+    for H, f, C, d, F, lb, ub in _random_qps(16):
+        ref, margin = _qp_optimum(H, f, C, d, F, lb, ub)
+        if margin < 1e-2:
+            continue  # a bound active with a zero multiplier: the polish may miss it
+        e0 = np.linalg.solve(np.block([[H, C.T], [C, np.zeros((1, 1))]]), np.r_[-f, d])[:5]
+        v0 = max(np.max(F @ e0 - ub), np.max(lb - F @ e0))
+        n_active += v0 > 0
+        n_small += 0 < v0 < 0.9
+        calls.clear()
+        e = gen._solve_interval(H, f, C, d, F, lb, ub)
+        np.testing.assert_allclose(e, ref, rtol=0, atol=1e-10 * max(1.0, np.max(np.abs(ref))))
+        np.testing.assert_allclose(C @ e, d, atol=1e-12)
+        assert np.all(F @ e <= ub + 1e-12) and np.all(F @ e >= lb - 1e-12)
+        if v0 < 0:
+            assert len(calls) == 1  # one KKT solve, no QP solver
+    assert n_active >= 8 and n_small >= 2
+    # a box wide enough: the KKT solution, one solve
+    H, f, C, d, F, lb, ub = next(_random_qps())
+    calls.clear()
+    e = gen._solve_interval(H, f, C, d, F, lb - 100.0, ub + 100.0)
+    np.testing.assert_allclose(e, np.linalg.solve(np.block([[H, C.T], [C, np.zeros((1, 1))]]), np.r_[-f, d])[:5],
+                               rtol=1e-12)
+    assert len(calls) == 1
+
+
+def test_solve_interval_inconsistent_equalities_give_none():
+    H, f, C, d, F, lb, ub = next(_random_qps())
+    C2 = np.vstack([C, C])
+    assert gen._solve_interval(H, f, C2, np.array([d[0], d[0] + 0.5]), F, lb, ub) is None
+
+
+def test_solve_interval_without_the_polish_stays_feasible(monkeypatch):
+    """When the polishing KKT solve fails, the QP solver's point is kept: C e = d exactly, and a
+    point the solver left slightly outside the box is moved onto it along the null space of C."""
+    import cvxpy
+
+    kkt = gen._kkt
+    calls = []
+
+    def first_only(*a):
+        calls.append(1)
+        return kkt(*a) if len(calls) == 1 else None
+
+    solve = cvxpy.Problem.solve
+
+    def pushed_out(self, *a, **k):  # the solver's answer moved 1e-7 outward on every bound it meets
+        r = solve(self, *a, **k)
+        y = self.variables()[0]
+        y.value = y.value + 1e-7 * np.sign(y.value)
+        return r
+
+    for push in (False, True):
+        monkeypatch.setattr(gen, "_kkt", first_only)
+        if push:
+            monkeypatch.setattr(cvxpy.Problem, "solve", pushed_out)
+        for H, f, C, d, F, lb, ub in list(_random_qps(6, seed=3)):
+            calls.clear()
+            ref = _qp_optimum(H, f, C, d, F, lb, ub)[0]
+            e = gen._solve_interval(H, f, C, d, F, lb, ub)
+            np.testing.assert_allclose(C @ e, d, atol=1e-12)
+            assert np.all(F @ e <= ub + 1e-12) and np.all(F @ e >= lb - 1e-12)
+            np.testing.assert_allclose(e, ref, atol=1e-5)
