@@ -223,7 +223,11 @@ def test_duration_a_multiple_of_T_and_explicit_instants(tmp_path):
                                    trajectory={"kind": "file", "path": str(tmp_path / "p.csv"),
                                                "lead_in": 0.0, "lead_out": 0.0},
                                    basis={"t_constraints": t_c}))
+    import time
+
+    t0 = time.perf_counter()
     plan = gen.generate(cfg)
+    assert 0.0 < plan.stats["generation_time_s"] <= time.perf_counter() - t0
     assert plan.N == 4 and plan.t.size == 20
     np.testing.assert_allclose(plan.t, np.arange(20) * 0.01, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(plan.t_constraints, t_c)
@@ -502,3 +506,31 @@ def test_solve_interval_without_the_polish_stays_feasible(monkeypatch):
             np.testing.assert_allclose(C @ e, d, atol=1e-12)
             assert np.all(F @ e <= ub + 1e-12) and np.all(F @ e >= lb - 1e-12)
             np.testing.assert_allclose(e, ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("side,by", [("ub", 1e-6), ("lb", 1e-6), ("none", None)])
+def test_an_answer_outside_the_box_is_never_kept(tmp_path, monkeypatch, side, by):
+    """generate() checks the interval's solution against (23) itself: a solver answer 1e-6 above
+    u_max (or below u_min) at one instant, or no answer, at interval 3 is an InfeasibleError."""
+    from lmpc_cli.errors import InfeasibleError
+    from tests.conftest import circle_variant
+
+    cfg = circle_variant(tmp_path, period=1.5, lead_in=0.2, lead_out=0.2)
+    real = gen._solve_interval
+    calls = []
+
+    def answer(H, f, C, d, F, lb, ub):
+        calls.append(1)
+        e = real(H, f, C, d, F, lb, ub)
+        if len(calls) < 4:
+            return e
+        if side == "none":
+            return None
+        w = F @ e
+        w[5] = ub[5] + by if side == "ub" else lb[5] - by
+        return np.linalg.solve(F, w)  # F square (Gauss instants): only entry 5 leaves the box
+
+    monkeypatch.setattr(gen, "_solve_interval", answer)
+    with pytest.raises(InfeasibleError, match=r"^interval j=3 \(t = 0\.150 s\)"):
+        gen.generate(cfg)
+    assert len(calls) == 4
