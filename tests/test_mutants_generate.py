@@ -366,8 +366,9 @@ class _Names:
 
 
 def _box4():
-    # 2 inputs x 2 instants, F = I: entry k = (input, instant) = divmod(k, 2); box [-1, 3]
-    return np.eye(4), np.full(4, -1.0), np.full(4, 3.0), np.array([0.0123, 0.4567])
+    # 2 inputs x 2 instants, F = [I_4 0] (5 coefficients, 4 rows): entry k = (input, instant) =
+    # divmod(k, 2); box [-1, 3]
+    return np.hstack([np.eye(4), np.zeros((4, 1))]), np.full(4, -1.0), np.full(4, 3.0), np.array([0.0123, 0.4567])
 
 
 @pytest.mark.parametrize("k,dk,msg", [
@@ -378,21 +379,27 @@ def _box4():
 def test_diagnose_names_the_binding_input_instant_and_side(k, dk, msg):
     """min sum(slack) s.t. C x = d, lb - slack <= F x <= ub + slack: the entry needing slack is named."""
     F, lb, ub, t_c = _box4()
-    C = np.eye(4)[k:k + 1]
-    out = gen._diagnose(C, np.array([dk]), F, lb, ub, 7, 0.35, _Names, t_c, np.eye(4))
+    C = np.eye(5)[k:k + 1]
+    out = gen._diagnose(C, np.array([dk]), F, lb, ub, 7, 0.35, _Names, t_c, np.eye(5))
     assert out == f"interval j=7 (t = 0.350 s) is infeasible: the input box (23) binds: {msg}"
 
 
 def test_diagnose_continuity_and_ill_conditioning():
     F, lb, ub, t_c = _box4()
-    C = np.vstack([np.eye(4)[0], np.eye(4)[0]])
-    out = gen._diagnose(C, np.array([0.0, 1.0]), F, lb, ub, 2, 0.1, _Names, t_c, np.eye(4))
+    C = np.vstack([np.eye(5)[0], np.eye(5)[0]])
+    out = gen._diagnose(C, np.array([0.0, 1.0]), F, lb, ub, 2, 0.1, _Names, t_c, np.eye(5))
     assert out == ("interval j=2 (t = 0.100 s) is infeasible: the continuity constraints (21)-(22)/(24) "
                    "cannot be met by the model")
-    H = np.diag([1.0, 1e3, 1.0, 2.0])
-    out = gen._diagnose(np.eye(4)[:1], np.array([2.5]), F, lb, ub, 3, 0.15, _Names, t_c, H)
-    assert out == ("interval j=3 (t = 0.150 s): the fit (19) is numerically ill-conditioned (Hessian "
-                   "condition number 1.0e+03); reduce basis.s or generation.beta")
+    H = np.diag([1.0, 1e3, 1.0, 2.0, 1.0])
+    ill = ("interval j=3 (t = 0.150 s): the fit (19) is numerically ill-conditioned (Hessian "
+           "condition number 1.0e+03); reduce basis.s or generation.beta")
+    assert gen._diagnose(np.eye(5)[:1], np.array([2.5]), F, lb, ub, 3, 0.15, _Names, t_c, H) == ill
+    # the slack counted as rounding is 1e-8 times the widest box, at least 1e-8: 3e-8 beyond a box
+    # of width 4 is rounding, 1.7e-8 beyond one of width 0.7 is not
+    assert gen._diagnose(np.eye(5)[3:4], np.array([3.0 + 3e-8]), F, lb, ub, 3, 0.15, _Names, t_c, H) == ill
+    out = gen._diagnose(np.eye(5)[3:4], np.array([0.5 + 1.7e-8]), F, np.full(4, -0.2), np.full(4, 0.5), 3, 0.15,
+                        _Names, t_c, H)
+    assert out.startswith("interval j=3 (t = 0.150 s) is infeasible: the input box (23) binds: uy at t_i = 0.457 s")
 
 
 # ----------------------------------------------------------------------------- _solve_interval
