@@ -375,11 +375,14 @@ def _box4():
     (1, 5.0, "ux at t_i = 0.457 s needs 2 N beyond u_max"),
     (2, -4.0, "uy at t_i = 0.012 s needs 3 Nm beyond u_min"),
     (3, 3.5, "uy at t_i = 0.457 s needs 0.5 Nm beyond u_max"),
+    (None, 5.0, "ux at t_i = 0.012 s needs 0.5 N beyond u_max"),
 ])
 def test_diagnose_names_the_binding_input_instant_and_side(k, dk, msg):
     """min sum(slack) s.t. C x = d, lb - slack <= F x <= ub + slack: the entry needing slack is named."""
     F, lb, ub, t_c = _box4()
-    C = np.eye(5)[k:k + 1]
+    # k None: x0 + x1 / 2 = 5 couples two entries; only non-negative slacks make x1 = u_max and
+    # x0 0.5 beyond it the cheapest (a free slack would reward centring x1 and report 1.5)
+    C = np.eye(5)[k:k + 1] if k is not None else np.array([[1.0, 0.5, 0.0, 0.0, 0.0]])
     out = gen._diagnose(C, np.array([dk]), F, lb, ub, 7, 0.35, _Names, t_c, np.eye(5))
     assert out == f"interval j=7 (t = 0.350 s) is infeasible: the input box (23) binds: {msg}"
 
