@@ -213,3 +213,200 @@ def test_daqp_with_a_dense_input_weight():
     for x0, seed in STATES[:3]:
         d = _data(qpd, x0, seed)
         _check_solution(qpd, d, s.solve(d), c.solve(d), atol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------
+# second round (issue 13): the status mapping, DAQP's model calls and fallbacks, the registry
+
+
+class _Problem:
+    """Stands in for the cvxpy problem after a real solve: reports a given status."""
+
+    def __init__(self, status, iters=None, fail=False, stats=True):
+        import types
+
+        self.status, self.fail, self.kw = status, fail, None
+        self.solver_stats = types.SimpleNamespace(num_iters=iters) if stats else None
+
+    def solve(self, **kw):
+        import cvxpy as cp
+
+        self.kw = kw
+        if self.fail:
+            raise cp.error.SolverError("stub")
+
+
+def test_cvxpy_status_mapping(qp):
+    """cvxpy's statuses as the reference maps them: OPTIMAL_INACCURATE keeps the point but is
+    not "optimal"; (in)feasible-inaccurate are "infeasible" with no point and no dual; any other
+    status and a SolverError are "max_iter"; iterations are cvxpy's count, 0 when unknown."""
+    import cvxpy as cp
+
+    c = CvxpySolver(qp, tol=1e-9)
+    d = _data(qp, [0.2, -0.1], 1)
+    good = c.solve(d)
+    assert good.status == "optimal" and good.iterations >= 1
+    real = c._prob
+    c._prob = _Problem(cp.OPTIMAL_INACCURATE, iters=None)
+    r = c.solve(d)
+    assert c._prob.kw == c._opts
+    assert r.status == "max_iter" and r.iterations == 0
+    np.testing.assert_array_equal(r.eta_u, good.eta_u)
+    np.testing.assert_array_equal(r.dual, good.dual)
+    c._prob = _Problem(cp.OPTIMAL, iters=7)
+    r = c.solve(d)
+    assert r.status == "optimal" and r.iterations == 7
+    for st, want in ((cp.INFEASIBLE, "infeasible"), (cp.INFEASIBLE_INACCURATE, "infeasible"),
+                     (cp.UNBOUNDED, "max_iter"), (cp.UNBOUNDED_INACCURATE, "max_iter"),
+                     (cp.USER_LIMIT, "max_iter")):
+        c._prob = _Problem(st, iters=5)   # the variables still hold the last point
+        r = c.solve(d)
+        assert r.status == want and r.dual is None and r.iterations == 5
+        np.testing.assert_array_equal(r.eta_x, d.eta_x_ref)
+        np.testing.assert_array_equal(r.eta_u, d.eta_u_ref)
+    fresh = CvxpySolver(qp)
+    fresh._prob = _Problem(cp.OPTIMAL, fail=True, stats=False)  # no solver stats at all
+    r = fresh.solve(d)
+    assert r.status == "max_iter" and r.dual is None and r.iterations == 0
+    c._prob = real
+    assert c.solve(d).status == "optimal"
+
+
+def test_u0_clipped_above_in_both_references(qp):
+    """From x0 = (-1, -0.5) the optimal input at t = 0 lies above u_max (the bounds hold at
+    the sampling instants only): u0 is clipped to u_max, eta_u is not."""
+    d = _data(qp, [-1.0, -0.5])
+    ref = GFDGSolver(qp, backend="numpy", tol=1e-10).solve(d)
+    assert (qp.U0 @ ref.eta_u)[0] > qp.u_max[0] + 0.5
+    for s in (CvxpySolver(qp, tol=1e-9), DAQPSolver(qp, tol=1e-10)):
+        r = s.solve(d)
+        _check_solution(qp, d, r, ref, atol=1e-5)
+        assert r.u0[0] == qp.u_max[0]
+
+
+def test_daqp_warm_and_cold_iterations():
+    """DAQP's model keeps its working set: a warm solve of data already solved takes exactly
+    one iteration; a cold solve after any other solve takes as many iterations as a new
+    model's first solve (the explicit sense resets the working set); warm solves of new data
+    (new f, bounds and equality right-hand side) give GFDG's solution."""
+    qp = problem.build(_model(), problem.make_basis(4, 3.0), np.diag([5.0, 1.0]), [[0.3]])
+    g = GFDGSolver(qp, backend="numpy", tol=1e-10)
+    pts = [([0.2, -0.1], None), ([1.5, 0.0], 1), ([-0.5, 0.5], 2), ([-1.0, -0.5], None), ([-0.5, -0.5], 4)]
+    datas = [_data(qp, *p) for p in pts]
+    fresh = [DAQPSolver(qp, tol=1e-10).solve(d).iterations for d in datas]
+    assert max(fresh) >= 3
+    s = DAQPSolver(qp, tol=1e-10)
+    n_differ = 0
+    for d1 in datas:
+        for d2, it in zip(datas, fresh):
+            s.solve(d1)
+            assert s.solve(d1, warm=np.zeros(1)).iterations == 1
+            assert s.solve(d2).iterations == it
+            s.solve(d1)
+            w = s.solve(d2, warm=np.zeros(1))
+            _check_solution(qp, d2, w, g.solve(d2))
+            n_differ += w.iterations != it
+    assert n_differ >= 5
+
+
+class _Model:
+    """Stands in for daqp.Model: records the calls, returns what it is told."""
+
+    def __init__(self, x=None, flag=1, info=None, setup_flag=1):
+        self.x, self.flag, self.info, self.setup_flag = x, flag, info or {}, setup_flag
+        self.calls, self.settings = [], None
+
+    def setup(self, *args):
+        self.calls.append(("setup", tuple(np.array(a, copy=True) for a in args)))
+        return self.setup_flag, 0.0
+
+    def update(self, **kw):
+        self.calls.append(("update", {k: np.array(v, copy=True) for k, v in kw.items()}))
+
+    def solve(self):
+        return self.x, 0.0, self.flag, self.info
+
+
+def test_daqp_model_calls(qp):
+    """What the reference passes to DAQP: setup(H_c, f, C, bu, bl, sense) with the bounds of w'
+    followed by the equality rows (bu = bl = b_0 - E0 A_x^-1 b_dyn, sense 5: active and
+    immutable), f = K^T H_x A_x^-1 b_dyn; a cold solve updates f, both bounds and the sense,
+    a warm one f and both bounds only. A setup flag >= 0 is a success."""
+    nw, n = qp.m * qp.s, qp.n
+    s = DAQPSolver(qp)
+    Axi = np.linalg.inv(qp.A_x)
+    K = -Axi @ qp.B_u @ qp.Finv
+    s._model = _Model(x=np.zeros(nw), info={"iterations": 4, "lam": np.arange(nw + n, dtype=float)}, setup_flag=0)
+    d1, d2 = _data(qp, [0.2, -0.1], 1), _data(qp, [-0.5, 0.5], 2)
+
+    def bounds(d):
+        beq = d.b_0 - qp.E0 @ Axi @ d.b_dyn
+        return np.concatenate([d.ub, beq]), np.concatenate([d.lb, beq]), K.T @ qp.Hx @ Axi @ d.b_dyn
+
+    r = s.solve(d1)
+    (kind, args), = s._model.calls
+    assert kind == "setup"
+    H, f, C, bu, bl, sense = args
+    np.testing.assert_allclose(H, K.T @ qp.Hx @ K + np.diag(qp.hw), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(C, qp.E0 @ K, rtol=1e-12, atol=1e-12)
+    want_bu, want_bl, want_f = bounds(d1)
+    np.testing.assert_allclose(f, want_f, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(bu, want_bu, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(bl, want_bl, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(sense, [0] * nw + [5] * n)
+    assert s._model.settings == {"primal_tol": 1e-6, "dual_tol": 1e-6, "iter_limit": 2000}
+    assert r.status == "optimal" and r.iterations == 4
+    np.testing.assert_array_equal(r.dual, np.arange(nw + n))
+    for warm, d in ((None, d2), (np.zeros(1), d1), (None, d1), (np.zeros(1), d2)):
+        s.solve(d, warm=warm)
+        kind, kw = s._model.calls[-1]
+        assert kind == "update"
+        want_bu, want_bl, want_f = bounds(d)
+        assert set(kw) == ({"f", "bupper", "blower"} | ({"sense"} if warm is None else set()))
+        np.testing.assert_allclose(kw["f"], want_f, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(kw["bupper"], want_bu, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(kw["blower"], want_bl, rtol=1e-12, atol=1e-12)
+        if warm is None:
+            np.testing.assert_array_equal(kw["sense"], [0] * nw + [5] * n)
+    assert len(s._model.calls) == 5
+
+
+def test_daqp_exit_flags_and_fallbacks(qp):
+    """DAQP's exit flags (1, 2: optimal; -1: infeasible; others: max_iter); a non-finite or
+    wrong-size x is replaced by zero, and the point is clipped into the box; with no "lam" or
+    "iterations" in its info the dual is empty and the count 0."""
+    nw, n = qp.m * qp.s, qp.n
+    d = _data(qp, [0.3, 0.1], 3)
+    assert np.all(d.lb < 0) and np.all(d.ub > 0)
+    s = DAQPSolver(qp)
+    s.solve(d)
+    Axi = np.linalg.inv(qp.A_x)
+    K = -Axi @ qp.B_u @ qp.Finv
+    for flag, want in ((1, "optimal"), (2, "optimal"), (-1, "infeasible"), (-2, "max_iter"),
+                       (-4, "max_iter"), (0, "max_iter"), (3, "max_iter")):
+        s._model = _Model(x=np.zeros(nw), flag=flag, info={"iterations": 2, "lam": np.ones(nw + n)})
+        assert s.solve(d).status == want
+    for x in (np.full(nw, np.nan), np.r_[np.ones(nw - 1), np.inf], np.ones(nw - 1), np.ones(nw + 1)):
+        s._model = _Model(x=x, flag=-4, info={})
+        r = s.solve(d)
+        assert r.status == "max_iter" and r.iterations == 0
+        assert r.dual.shape == (0,) and r.dual.dtype == float
+        np.testing.assert_allclose(r.eta_u, d.eta_u_ref, atol=1e-15)   # w' = 0 inside the box
+        np.testing.assert_allclose(r.eta_x, Axi @ d.b_dyn + d.eta_x_ref, rtol=1e-12, atol=1e-14)
+    for scale in (10.0, -10.0):
+        s._model = _Model(x=scale * np.ones(nw), flag=1, info={"iterations": 1, "lam": np.zeros(nw + n)})
+        r = s.solve(d)
+        w = d.ub if scale > 0 else d.lb
+        np.testing.assert_allclose(qp.F @ (r.eta_u - d.eta_u_ref), w, rtol=1e-10, atol=1e-12)
+        dx = Axi @ d.b_dyn + K @ w
+        np.testing.assert_allclose(r.eta_x, dx + d.eta_x_ref, rtol=1e-10, atol=1e-12)
+        assert r.residual == pytest.approx(np.max(np.abs(qp.E0 @ dx - d.b_0)), rel=1e-9, abs=1e-14)
+
+
+def test_registry_passes_options(qp):
+    g = make_solver("gfdg", qp, backend="numpy", tol=1e-8, max_iter=77, warm="shift")
+    assert g.tol == 1e-8 and g.max_iter == 77 and g.warm_mode == "shift" and g.backend == "numpy"
+    dq = make_solver("daqp", qp, tol=1e-9, max_iter=9)
+    assert isinstance(dq, DAQPSolver) and dq.tol == 1e-9 and dq.max_iter == 9
+    c = make_solver("cvxpy", qp, method="osqp", max_iter=33)
+    assert c.method == "osqp" and c.max_iter == 33

@@ -57,12 +57,12 @@ class CvxpySolver:
         self.qp, self.tol, self.max_iter, self.method = qp, float(tol), int(max_iter), method
         n, m, s = qp.n, qp.m, qp.s
         nx, nu, nc = n * s, m * s, m * qp.s_c
-        self._ex = cp.Variable(nx, name="eta_x_p")
-        self._eu = cp.Variable(nu, name="eta_u_p")
-        self._b_dyn = cp.Parameter(nx, name="b_dyn")
-        self._b_0 = cp.Parameter(n, name="b_0")
-        self._lb = cp.Parameter(nc, name="lb")
-        self._ub = cp.Parameter(nc, name="ub")
+        self._ex = cp.Variable(nx, name="eta_x_p")  # pragma: no mutate
+        self._eu = cp.Variable(nu, name="eta_u_p")  # pragma: no mutate
+        self._b_dyn = cp.Parameter(nx, name="b_dyn")  # pragma: no mutate
+        self._b_0 = cp.Parameter(n, name="b_0")  # pragma: no mutate
+        self._lb = cp.Parameter(nc, name="lb")  # pragma: no mutate
+        self._ub = cp.Parameter(nc, name="ub")  # pragma: no mutate
         # 0.5 z^T H z = 0.5 ||C z||^2 with H = C^T C (Cholesky), better scaled for conic solvers
         Cx = np.linalg.cholesky(qp.Hx).T
         Cu = np.linalg.cholesky(qp.Hu).T
@@ -92,7 +92,7 @@ class CvxpySolver:
             self._prob.solve(**self._opts)
             st = self._prob.status
         except cp.error.SolverError:
-            st = "solver_error"
+            st = "solver_error"  # pragma: no mutate
         it = int(self._prob.solver_stats.num_iters or 0) if self._prob.solver_stats else 0
         if st in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self._ex.value is not None:
             status = "optimal" if st == cp.OPTIMAL else "max_iter"
@@ -187,7 +187,7 @@ class DAQPSolver:
         else:                     # warm: DAQP reuses its previous working set
             self._model.update(f=f, bupper=self._bu, blower=self._bl)
         x, _fval, flag, info = self._model.solve()
-        w = np.asarray(x, dtype=float)
+        w = np.asarray(x, dtype=float)  # pragma: no mutate
         if flag in (1, 2):
             status = "optimal"
         elif flag == -1:
