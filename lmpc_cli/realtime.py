@@ -122,10 +122,11 @@ def tick_phase(arrivals: np.ndarray, Ts: float) -> float:
 
 
 def _handshake(vehicle: UdpVehicle, x_init: np.ndarray, Ts: float, timeout_s: float,
-               lock_states: int, stopped: Callable[[], bool] = lambda: False) -> float | None:
-    """Heartbeats until the vehicle acknowledges; the first tick's time, or None on timeout
-    (or when ``stopped()``)."""
-    perf = time.perf_counter
+               lock_states: int, stopped: Callable[[], bool] = lambda: False,
+               clock: Callable[[], float] = time.perf_counter) -> float | None:
+    """Heartbeats until the vehicle acknowledges; the first tick's time on ``clock``, or None
+    on timeout (or when ``stopped()``)."""
+    perf = clock
     t_end = perf() + timeout_s
     next_hb = perf()
     arrivals: list[float] = []
@@ -158,7 +159,9 @@ def _no_state_reason(vehicle: UdpVehicle, url: str, timeout_s: float, n: int, m:
 def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions, url: str,
             progress: Callable[[int, int], None] | None = None, *, handshake_timeout_s: float = 3.0,
             lock_states: int = 5, vehicle: UdpVehicle | None = None,
-            rt_priority: int | None = None, controller=None) -> Flight:
+            rt_priority: int | None = None, controller=None,
+            clock: Callable[[], float] = time.perf_counter,
+            sleep: Callable[[float], None] = time.sleep) -> Flight:
     """Fly ``plan`` in real time against the vehicle at ``url`` (``udp://HOST:PORT``).
 
     Parameters
@@ -174,6 +177,9 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     rt_priority : run the loop under SCHED_FIFO at this priority (1..99) if the
         system allows (recorded in ``extra["rt_priority"]``, -1 if refused)
     controller : overrides the one named by ``opts.controller``, as in :func:`lmpc_cli.fly.fly`
+    clock, sleep : the loop's monotonic clock (s) and its sleep; tests pass a simulated pair with
+        a scripted ``vehicle`` (whose ``latest_time`` and ``wait`` must use the same clock), so a
+        flight runs on the controller's own ticks, deterministically and faster than real time
 
     Returns
     -------
@@ -215,7 +221,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     ran = np.zeros(K, dtype=bool)  # the step was computed (not skipped after a late wake-up)
     status, reason = "completed", ""
     k_done, consecutive, vehicle_armed, failsafe_states, silent = 0, 0, False, 0, 0
-    perf = time.perf_counter
+    perf = clock
     own = vehicle is None
     vehicle = vehicle if vehicle is not None else UdpVehicle(url, n, m, Ts)
     wall0 = perf()
@@ -234,7 +240,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
         gc.freeze()
         old_sched = set_realtime_priority(rt_priority)
         t_first = _handshake(vehicle, plan.x[0], Ts, handshake_timeout_s, lock_states,
-                             stopped=lambda: caught["signal"] is not None)
+                             stopped=lambda: caught["signal"] is not None, clock=clock)
         if caught["signal"] is not None:
             status, reason = "aborted", signal_reason(caught["signal"], "before the flight started")
         elif t_first is None:
@@ -250,7 +256,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                 deadline = t_first + k * Ts
                 now = perf()
                 if deadline > now:
-                    time.sleep(deadline - now)
+                    sleep(deadline - now)
                 wake = perf()
                 lateness = wake - deadline
                 if lateness >= Ts:

@@ -19,7 +19,6 @@ import shutil
 import subprocess
 import sys
 import threading
-import time
 import tracemalloc
 from pathlib import Path
 
@@ -122,26 +121,54 @@ def _refused(fn, path: Path, field: str | None = None) -> str:
 @contextlib.contextmanager
 def fifo_unblocker(fifo: Path, after: float = 5.0):
     """If anything opens ``fifo`` for reading and blocks, open it for writing after ``after`` s
-    (and close it: the reader sees end of file), so a failing test fails instead of hanging."""
-    done = threading.Event()
+    (and close it: the reader sees end of file), so a failing test fails instead of hanging.
+
+    The test fails iff that open succeeded, i.e. a reader held the FIFO open (a non-blocking
+    open for writing fails with ENXIO while no one reads): not on how long the block took, so
+    a slow machine cannot fail it."""
+    done, opened = threading.Event(), threading.Event()
 
     def watch():
         if done.wait(after):
             return
         while not done.is_set():
-            with contextlib.suppress(OSError):
+            try:
                 os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+            except OSError:
+                pass
+            else:
+                opened.set()
             done.wait(0.05)
 
     th = threading.Thread(target=watch, daemon=True)
     th.start()
-    t0 = time.monotonic()
     try:
         yield
     finally:
         done.set()
         th.join()
-    assert time.monotonic() - t0 < after, "a reader blocked on the FIFO"
+    assert not opened.is_set(), "a reader blocked on the FIFO"
+
+
+def within(timeout: float, fn, *args):
+    """``fn(*args)`` in a thread: its value, or its exception re-raised here; the test fails if
+    it still runs after ``timeout`` s. A hang guard, generous on purpose (a reader that expands
+    a bomb or reads a huge file runs for hours), not a timing claim."""
+    out: dict = {}
+
+    def run():
+        try:
+            out["value"] = fn(*args)
+        except BaseException as exc:  # re-raised in the test's thread
+            out["exc"] = exc
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    th.join(timeout)
+    assert not th.is_alive(), f"{getattr(fn, '__name__', fn)} still running after {timeout:g} s"
+    if "exc" in out:
+        raise out["exc"]
+    return out.get("value")
 
 
 @contextlib.contextmanager
@@ -409,10 +436,8 @@ def test_huge_declared_datasets_are_refused_before_reading(base, tmp_path, how, 
     with h5py.File(p, "a") as f:
         make_huge(f, target, how)
     assert os.path.getsize(p) < 2**20
-    t0 = time.perf_counter()
     with bounded_memory(20 * 2**20):
-        _refused(READERS[kind][0], p, f"{target!r}")
-    assert time.perf_counter() - t0 < 2.0
+        within(30.0, _refused, READERS[kind][0], p, f"{target!r}")
 
 
 def test_unwritten_data_is_refused_even_when_small(base, tmp_path):
@@ -610,11 +635,14 @@ def test_a_bomb_in_an_embedded_config_is_refused_quickly(base, tmp_path, where):
     p = _copy(base, "plan", tmp_path / "bomb.h5")
     with h5py.File(p, "a") as f:
         f.attrs["config"] = laughs(9, 10, where)
-    t0 = time.perf_counter()
-    with bounded_memory(50 * 2**20):
+    def load():
         with pytest.raises(LmpcError, match="aliases expand") as exc:
             config_of(p, art.read_plan(p).config_yaml)
-    assert str(p) in str(exc.value) and time.perf_counter() - t0 < 1.0
+        return exc
+
+    with bounded_memory(50 * 2**20):
+        exc = within(30.0, load)
+    assert str(p) in str(exc.value)
 
 
 # ----------------------------------------------------------------------------- YAML (item 4)
@@ -633,11 +661,15 @@ def laughs(width: int, depth: int, where: str = "top") -> str:
                                  "a: &a {x: 1, y: 2, z: 3}\n" + "".join(f"b{i}: &b{i} [*{'a' if i == 0 else f'b{i - 1}'}, *{'a' if i == 0 else f'b{i - 1}'}]\n" for i in range(40))])
 def test_alias_bombs_are_refused_quickly(doc):
     assert len(doc) < 4000
-    t0 = time.perf_counter()
-    with bounded_memory(50 * 2**20):
+
+    def load():
         with pytest.raises(ConfigError, match=r"^c\.yaml: YAML at line \d+: aliases expand to more than") as exc:
             safe_yaml.load(doc, "c.yaml")
-    assert time.perf_counter() - t0 < 1.0 and "\n" not in str(exc.value)
+        return exc
+
+    with bounded_memory(50 * 2**20):
+        exc = within(30.0, load)
+    assert "\n" not in str(exc.value)
 
 
 def test_small_aliases_are_fine():
@@ -696,32 +728,68 @@ def test_the_configs_load_as_before(base):
 @settings(max_examples=40, deadline=None)
 @given(width=st.integers(1, 12), depth=st.integers(1, 12))
 def test_alias_budget_property(width, depth):
-    """A document of aliases loads iff its expansion fits the budget, always fast."""
+    """A document of aliases loads iff its expansion fits the budget, and returns (the largest
+    ones expand to 12**12 nodes: a budget not kept is a hang, caught by a 30 s guard)."""
     doc = laughs(width, depth)
     size = [1 + width]  # nodes of a_i expanded: the list and what it holds
     for _ in range(1, depth):
         size.append(1 + width * size[-1])
     added = sum(width * size[i - 1] for i in range(1, depth))  # each *a_(i-1) in a_i adds a copy
-    t0 = time.perf_counter()
-    try:
-        out = safe_yaml.load(doc, "c.yaml")
-    except ConfigError as exc:
+    def load():
+        try:
+            return safe_yaml.load(doc, "c.yaml"), None
+        except ConfigError as exc:
+            return None, exc
+
+    out, exc = within(30.0, load)
+    if exc is not None:
         assert "aliases expand" in str(exc) and added > safe_yaml.MAX_ALIAS_NODES
     else:
         assert out == yaml.safe_load(doc) and added <= safe_yaml.MAX_ALIAS_NODES
-    assert time.perf_counter() - t0 < 1.0
+
+
+class _Touched(list):
+    """A list that counts the items anything iterates over (in ``count[0]``)."""
+
+    def __init__(self, items, count):
+        super().__init__(items)
+        self.count = count
+
+    def __iter__(self):
+        for v in list.__iter__(self):
+            self.count[0] += 1
+            yield v
+
+
+class _TouchedDict(dict):
+    def __init__(self, items, count):
+        super().__init__(items)
+        self.count = count
+
+    def items(self):
+        for kv in dict.items(self):
+            self.count[0] += 1
+            yield kv
 
 
 def test_brief_is_bounded():
+    """brief's work is bounded by its limit, not by the value: it returns on values whose full
+    text would take hours (a 30 s hang guard each) and, counted deterministically, looks at no
+    more items of a container than the limit needs."""
     bomb = yaml.safe_load(laughs(9, 10))  # plain PyYAML: 9**10 leaves through shared lists
     cyclic: list = []
     cyclic.append(cyclic)
     for value in (bomb, 10 ** 20000, "x\n" * 10 ** 6, np.zeros(10 ** 7), cyclic, {i: [i] * 10 for i in range(10 ** 5)},
                   b"\xff" * 10 ** 6, object()):
-        t0 = time.perf_counter()
-        text = safe_yaml.brief(value, 80)
+        text = within(30.0, safe_yaml.brief, value, 80)
         assert len(text) <= 80 and "\n" not in text
-        assert time.perf_counter() - t0 < 0.05
+    count = [0]
+    leaf = _Touched(range(10 ** 5), count)
+    nested = _Touched([leaf] * 10 ** 3, count)  # 10**8 leaves, shared
+    assert len(safe_yaml.brief(nested, 80)) <= 80 and 0 < count[0] <= 80
+    count[0] = 0
+    wide = _TouchedDict({i: _Touched([i] * 10, count) for i in range(10 ** 4)}, count)
+    assert len(safe_yaml.brief(wide, 80)) <= 80 and 0 < count[0] <= 80
     assert safe_yaml.brief([1, "a", None, 2.5]) == "[1, 'a', None, 2.5]"
     assert safe_yaml.brief({"a": (1, 2)}) == "{'a': (1, 2)}"
 
