@@ -328,39 +328,32 @@ def test_recon_and_check():
     assert gap == pytest.approx(abs(y @ want_g), rel=1e-12)
 
 
-def test_compile_once_warms_up_with_the_solve_signature(monkeypatch):
-    """_compile_once calls the compiled kernel once with arguments of the types of a real solve
-    (float64 vectors of the problem's sizes, a bool, the constant arguments), then forbids new
-    specializations, and does nothing the second time."""
+def test_compile_for_warms_up_with_the_solve_signature(monkeypatch):
+    """_compile_for calls the compiled kernel once per solver with arguments of the types of a
+    real solve (float64 vectors of the problem's sizes, a bool, the constant arguments), and
+    disables nothing (no module-wide state: a second solver warms up again)."""
     qp = problem.build(_model(), problem.make_basis(4, 3.0), np.diag([5.0, 1.0]), [[0.3]])
     s = _loops_solver(qp)
     calls = []
 
     class Kernel:
-        disabled = 0
-
         def __call__(self, *args):
             calls.append(args)
 
-        def disable_compile(self):
-            Kernel.disabled += 1
-
     monkeypatch.setattr(gfdg, "_solve_compiled", Kernel())
-    monkeypatch.setattr(gfdg, "_COMPILED", False)
-    gfdg._compile_once(s)
+    gfdg._compile_for(s)
     (args,) = calls
     nx, nw, n = qp.n * qp.s, qp.m * qp.s, qp.n
     want = [np.zeros(nx), np.zeros(n), -np.ones(nw), np.ones(nw), np.zeros(nx), np.zeros(nw),
             np.zeros(nx + n)]
     assert len(args) == 8 + len(s._cargs)
     for a, v in zip(args[:7], want):
-        assert isinstance(a, np.ndarray) and a.dtype == np.float64
+        assert isinstance(a, np.ndarray) and a.dtype == np.float64 and gfdg._kernel_arrays((a,))
         np.testing.assert_array_equal(a, v)
     assert args[7] is False
     assert all(a is c for a, c in zip(args[8:], s._cargs))
-    assert Kernel.disabled == 1 and gfdg._COMPILED is True
-    gfdg._compile_once(s)
-    assert len(calls) == 1 and Kernel.disabled == 1
+    gfdg._compile_for(s)
+    assert len(calls) == 2 and not hasattr(gfdg, "_COMPILED")
     # the kernel accepts exactly these arguments (lb < ub, a zero problem): optimal at zero
     out = getattr(gfdg._solve_loops, "py_func", gfdg._solve_loops)(*args)
     assert out[0] == gfdg._OPTIMAL
@@ -427,19 +420,19 @@ def test_loop_kernel_iterative_refinement(solvers):
     assert n_refined >= 4
 
 
-def test_compiled_entry_converts_arrays_it_refuses(solvers, monkeypatch):
-    """With compilation disabled, the compiled kernel raises TypeError for arrays that are not
-    float64, C-contiguous and writable; solve() then converts the stage data and the warm
-    start and calls it again: the same result as for float arrays."""
+def test_compiled_entry_converts_arrays_of_another_type(solvers, monkeypatch):
+    """The compiled kernel is only ever called with arrays of the type it was compiled for
+    (float64, 1-D, C-contiguous, aligned, writable): solve() converts the stage data and the
+    warm start first (:func:`gfdg._kernel_arrays`): the same result as for float arrays."""
     qp, ref, loops = solvers
     kernel = gfdg._solve_compiled
-    n_refused = []
+    n_odd = []
 
     def strict(*args):
         for a in args[:7]:
-            if not (a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable):
-                n_refused.append(1)
-                raise TypeError("no matching definition")
+            if not (type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 1 and a.flags.c_contiguous
+                    and a.flags.writeable and a.flags.aligned):
+                n_odd.append(1)
         assert args[7] in (True, False)
         return kernel(*args)
 
@@ -448,15 +441,18 @@ def test_compiled_entry_converts_arrays_it_refuses(solvers, monkeypatch):
     b = ref.solve(d)
     ro = np.array(d.b_0)
     ro.flags.writeable = False
-    odd = problem.StageData(np.repeat(d.b_dyn, 2)[::2], ro, list(d.lb), d.lb * 0 + d.ub,
+    odd = problem.StageData(np.repeat(d.b_dyn, 2)[::2], ro, list(d.lb), (d.lb * 0 + d.ub).astype(">f8"),
                             d.eta_x_ref.astype(np.float32).astype(float), d.eta_u_ref)
     a = loops.solve(odd)
-    assert len(n_refused) == 1
     _same(a, b, qp)
     wint = np.round(b.dual * 1000).astype(np.int64)
     a2, b2 = loops.solve(d, warm=wint), ref.solve(d, warm=wint.astype(float))
-    assert len(n_refused) == 2
     _same(a2, b2, qp)
     a3 = loops.solve(odd, warm=None)
-    assert len(n_refused) == 3
     _same(a3, b, qp)
+    assert n_odd == []
+    good = np.zeros(3)
+    assert gfdg._kernel_arrays((good, good.copy())) and gfdg._kernel_arrays(())
+    for bad in (np.zeros(6)[::2], ro, [0.0, 1.0], np.zeros(3, dtype=np.float32), np.zeros(3, dtype=">f8"),
+                np.zeros((3, 1)), np.zeros(3, dtype=np.int64), np.frombuffer(bytes(25), dtype=np.uint8)[1:].view(np.float64)):
+        assert not gfdg._kernel_arrays((good, bad)) and not gfdg._kernel_arrays((bad, good))
