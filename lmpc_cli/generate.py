@@ -35,11 +35,13 @@ import time
 from typing import Callable
 
 import numpy as np
+import scipy.linalg
 
 from . import basis
 from .artifacts import Learned, Plan
 from .config import MAX_INTERVALS, ExperimentConfig
 from .errors import ArtifactError, ConfigError, InfeasibleError
+from .learn import disturbance_at
 from .problem import dynamics_matrices
 from .trajectories import Desired
 
@@ -101,8 +103,6 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
 
     eta_v_all = np.zeros((N, nv * s))
     if learned is not None:
-        from .learn import disturbance_at
-
         check_learned(learned, cfg, N * steps)
         eta_v_all = np.asarray(disturbance_at(learned.eta_v, learned.T_v, np.arange(N) * T, s, lam))
 
@@ -245,7 +245,6 @@ def _solve_interval(H, f, C, d, F, lb, ub) -> np.ndarray | None:
     if e is not None and np.all(F @ e <= ub + 1e-10) and np.all(F @ e >= lb - 1e-10):
         return e
     import cvxpy as cp
-    import scipy.linalg
 
     e_p = np.linalg.lstsq(C, d, rcond=None)[0]
     if np.max(np.abs(C @ e_p - d)) > 1e-8 * max(1.0, float(np.max(np.abs(d)))):

@@ -32,6 +32,7 @@ import dataclasses
 from typing import Any
 
 import numpy as np
+import scipy.special
 
 from . import basis
 from .errors import ConfigError
@@ -67,8 +68,6 @@ def gauss_radau_instants(s: int, lam: float) -> tuple[np.ndarray, np.ndarray]:
     Interior nodes are the roots of the generalized Laguerre polynomial
     L_{s-1}^{(1)}; the weights solve the moment equations.
     """
-    import scipy.special
-
     if s == 1:
         x = np.zeros(1)
     else:
