@@ -49,7 +49,7 @@ LAYERS: list[tuple[str, int]] = [
 
 #: third-party packages that may be imported inside a function: optional (a missing one is an
 #: error only when the feature is used) or heavy at start-up (seconds for ``lmpc --help``)
-LAZY_OK = {"cvxpy", "osqp", "daqp", "numba", "matplotlib", "clarabel"}
+LAZY_OK = {"cvxpy", "osqp", "daqp", "numba", "matplotlib", "clarabel", "dask", "distributed", "pymavlink", "mcap"}
 
 
 def _modules() -> dict[str, Path]:
