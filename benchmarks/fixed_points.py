@@ -33,7 +33,8 @@ import scipy.optimize
 
 from lmpc_cli.controllers import make as make_controller
 from lmpc_cli.config import load_config, write_config_variant
-from lmpc_cli.fly import FlyOptions, fly
+from lmpc_cli.flight import FlyOptions
+from lmpc_cli.fly import fly
 from lmpc_cli.generate import generate
 from lmpc_cli.models import discretize
 

@@ -28,7 +28,8 @@ import numpy as np
 
 from lmpc_cli.controllers import make as make_controller
 from lmpc_cli.config import load_config
-from lmpc_cli.fly import FlyOptions, fly
+from lmpc_cli.flight import FlyOptions
+from lmpc_cli.fly import fly
 from lmpc_cli.generate import generate
 
 

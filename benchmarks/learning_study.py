@@ -16,7 +16,7 @@ from pathlib import Path
 
 from lmpc_cli import artifacts as art
 from lmpc_cli.config import write_config_variant
-from lmpc_cli.fly import tracking_errors
+from lmpc_cli.metrics import tracking_errors
 from lmpc_cli.stages import run_fly, run_generate, run_learn
 
 

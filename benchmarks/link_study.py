@@ -30,7 +30,7 @@ import numpy as np
 
 from lmpc_cli import artifacts as art
 from lmpc_cli.config import write_config_variant
-from lmpc_cli.fly import tracking_errors
+from lmpc_cli.metrics import tracking_errors
 from lmpc_cli.realtime import canary
 from lmpc_cli.sitl import spawn
 

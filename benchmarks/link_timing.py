@@ -41,7 +41,7 @@ import numpy as np
 from lmpc_cli import artifacts as art
 from lmpc_cli import realtime
 from lmpc_cli.config import load_config, write_config_variant
-from lmpc_cli.fly import FlyOptions
+from lmpc_cli.flight import FlyOptions
 from lmpc_cli.generate import generate
 from lmpc_cli.sitl import spawn
 

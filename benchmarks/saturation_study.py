@@ -29,7 +29,8 @@ from lmpc_cli import artifacts as art
 from lmpc_cli.compare import Recorded, flight_stats
 from lmpc_cli.config import load_config, write_config_variant
 from lmpc_cli.controllers import make as make_controller
-from lmpc_cli.fly import FlyOptions, fly
+from lmpc_cli.flight import FlyOptions
+from lmpc_cli.fly import fly
 from lmpc_cli.generate import generate
 from lmpc_cli.stages import flight_seed
 

@@ -28,8 +28,7 @@ from .config import load_config, write_config_variant
 from .controllers import NAMES as CONTROLLERS
 from .controllers import summary
 from .errors import ConfigError, LmpcError, RunTimeFailure
-from .fly import tracking_errors
-from .metrics import median_p99
+from .metrics import median_p99, tracking_errors
 from .sitl import serve
 from .solvers import SOLVERS
 from .stages import describe, run_fly, run_generate, run_learn, run_report

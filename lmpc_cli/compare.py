@@ -41,8 +41,9 @@ from . import basis
 from .config import ExperimentConfig, load_config
 from .controllers import NAMES, decision_variables, make
 from .errors import ConfigError
-from .fly import FlyOptions, fly, tracking_errors
-from .metrics import box_violation, median_p99
+from .flight import FlyOptions
+from .fly import fly
+from .metrics import box_violation, median_p99, tracking_errors
 from .plots import plot_compare
 from .stages import flight_seed, run_generate, run_learn
 

@@ -131,7 +131,7 @@ class SafetyConfig:
     state_limits : (n,) largest plausible |value| of each state, in the state's units, in the
         model's state order (``safety.state_limits``, a {state name: limit} mapping; defaults:
         :func:`default_state_limits`). A state estimate beyond it aborts the flight before
-        any command is computed from it (lmpc_cli.fly.state_fault).
+        any command is computed from it (lmpc_cli.flight.state_fault).
     """
 
     box_min: np.ndarray

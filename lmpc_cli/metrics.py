@@ -1,8 +1,9 @@
-"""Figures of a flight's inputs against the box (8): one place for the flight log,
-``lmpc compare`` and the studies.
+"""Figures of a flight: its inputs against the box (8), its xy tracking errors, the solve-time
+figures; one place for the flight log, ``lmpc fly``/``report``/``compare`` and the studies.
 
 Inputs are deviations from hover (or trim), in input units, the box
-``[u_min, u_max]`` of the model.
+``[u_min, u_max]`` of the model. Core layer: functions on arrays (:func:`tracking_errors`
+reads a flight log's and a plan's arrays by attribute, importing neither).
 """
 
 from __future__ import annotations
@@ -70,3 +71,50 @@ def median_p99(a: np.ndarray, ignore_nan: bool = False) -> tuple[float, float]:
     if ignore_nan:
         return float(np.nanmedian(a)), float(np.nanpercentile(a, 99))
     return float(np.median(a)), float(np.percentile(a, 99))
+
+
+def xy_errors(x_flown: np.ndarray, x_ref: np.ndarray, names: tuple[str, ...], t: np.ndarray | None = None,
+              desired: np.ndarray | None = None, task: tuple[float, float] | None = None) -> dict:
+    """RMS and maximum xy position error of a path, in m.
+
+    Parameters
+    ----------
+    x_flown : (K, n) the states flown; x_ref : (K, n) the plan's states
+    names : the states' names (``x`` and ``y`` among them)
+    t : (K,) the times, s; desired : (>= K, n) the desired states (NaN where the
+        trajectory does not prescribe them); task : (t0, t1) the task window, s. With
+        all three, the errors against the desired path over the task window too.
+
+    Returns
+    -------
+    dict with ``rms_ref_m``, ``max_ref_m`` (against ``x_ref``) and, when desired x, y
+    are given and finite somewhere in the window, ``rms_des_m`` and ``max_des_m``.
+    """
+    ix, iy = names.index("x"), names.index("y")
+    xf = x_flown
+    e_ref = np.hypot(xf[:, ix] - x_ref[:, ix], xf[:, iy] - x_ref[:, iy])
+    out = {"rms_ref_m": float(np.sqrt(np.mean(e_ref ** 2))), "max_ref_m": float(np.max(e_ref))}
+    if desired is not None and t is not None and task is not None:
+        d = desired[:t.size]
+        t0, t1 = task
+        mask = np.isfinite(d[:, ix]) & np.isfinite(d[:, iy]) & (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+        e_des = np.hypot(xf[mask, ix] - d[mask, ix], xf[mask, iy] - d[mask, iy])
+        if e_des.size:
+            out["rms_des_m"] = float(np.sqrt(np.mean(e_des ** 2)))
+            out["max_des_m"] = float(np.max(e_des))
+    return out
+
+
+def tracking_errors(fl, plan=None) -> dict:
+    """RMS and maximum xy position error of a flight (an ``lmpc.flight`` log), in m.
+
+    Against the plan (``x_ref``) and, when the plan (``lmpc.plan``) is given, against the
+    desired path over the task (where desired x, y are finite and inside the task window,
+    ``t_task_start``..``t_task_end`` of the plan's stats). The flown path is ``x_true``
+    when recorded (simulated plants), else the estimate ``x`` (:func:`xy_errors`).
+    """
+    names = fl.model.state_names if fl.model is not None else plan.model.state_names
+    if plan is None:
+        return xy_errors(fl.x_flown, fl.x_ref, names)
+    task = (float(plan.stats.get("t_task_start", 0.0)), float(plan.stats.get("t_task_end", plan.t[-1])))
+    return xy_errors(fl.x_flown, fl.x_ref, names, fl.t, plan.desired_x, task)

@@ -1,8 +1,8 @@
 r"""The real-time flight over the UDP link: ``lmpc fly --plant udp://HOST:PORT``.
 
-The loop of :func:`lmpc_cli.fly.fly`, but against a vehicle on the wire
-protocol of ``docs/protocol.md`` and paced by the monotonic clock
-(``time.perf_counter``) at 1/Ts:
+The loop of :func:`lmpc_cli.fly.fly` (the step, its safety checks and its record are those
+of :mod:`lmpc_cli.flight`), but against a vehicle on the wire protocol of
+``docs/protocol.md`` and paced by the monotonic clock (``time.perf_counter``) at 1/Ts:
 
 1. *Handshake.* Heartbeats carrying the plan's initial state ``plan.x[0]``
    go out every period until the vehicle's states acknowledge one (timeout:
@@ -35,11 +35,11 @@ half a period before the tick that reads them). Ticks the loop skipped after
 a late wake-up do not count: a stall of the controller's own process is not
 a silent link, since the states sent meanwhile wait in the socket and are
 read at the next tick; the estimate (measured or predicted) is non-finite or beyond
-``safety.state_limits`` (:func:`lmpc_cli.fly.state_fault`, checked before the solver sees
+``safety.state_limits`` (:func:`lmpc_cli.flight.state_fault`, checked before the solver sees
 it); the estimate leaves the box
 ``box_min``/``box_max`` or tilts beyond ``max_tilt``; the solver fails
 ``max_nonconverged`` times in a row; the vehicle reports it disarmed itself;
-any exception of the controller (:func:`lmpc_cli.fly.fault_reason`);
+any exception of the controller (:func:`lmpc_cli.flight.fault_reason`);
 Ctrl-C or SIGTERM (caught as a flag and acted on at the next tick, when the
 loop runs in the main thread). A completed flight ends with a disarm too (end
 of session). The vehicle's true state is unknown here: ``x_true`` is None.
@@ -60,11 +60,9 @@ import numpy as np
 
 from .artifacts import Flight, Plan
 from .config import ExperimentConfig
-from .errors import LmpcError
+from .controllers import make as make_controller
 from .estimate import predict_state, update_model_error
-from .fly import (FlyOptions, commanded_input, controller_facts, fault_reason, make_controller, setup_fault_flight,
-                  signal_reason, signals_as_flag, state_fault, state_limits)
-from .metrics import box_figures
+from .flight import FlyOptions, Guard, Monitor, Record, open_flight, signal_reason
 from .models import discretize
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
 
@@ -168,7 +166,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     ----------
     plan, plan_sha256, cfg, opts : as :func:`lmpc_cli.fly.fly` (``opts.plant`` is ignored:
         the plant is ``url``; ``opts.seed`` is only recorded; ``opts.controller``
-        is any of :func:`lmpc_cli.fly.make_controller`)
+        is any of :data:`lmpc_cli.controllers.CONTROLLERS`)
     url : the vehicle, ``udp://HOST:PORT``
     progress : called with (steps done, K) every 10 steps
     handshake_timeout_s : how long to wait for the vehicle's first state, s
@@ -193,34 +191,20 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
         For a malformed URL or an unknown controller (before anything is sent).
     """
     parse_url(url)
+    tracker, solver, _, fault = open_flight(plan, plan_sha256, cfg, opts, controller, make_controller)
+    if fault is not None:
+        return fault  # a run-time fault before the vehicle is contacted
     safety, model = cfg.safety, plan.model
-    solver = opts.solver or cfg.controller.solver
-    try:
-        tracker = controller if controller is not None else make_controller(opts.controller, plan, cfg, solver)
-    except LmpcError:
-        raise  # bad input, before anything is sent
-    except Exception as exc:  # a run-time fault before the vehicle is contacted
-        return setup_fault_flight(plan, plan_sha256, cfg, opts, solver, exc)
-    if opts.controller != "pmpc":
-        solver = getattr(tracker, "solver_name", opts.controller)
     K, n, m, Ts = plan.t.size, model.n, model.m, plan.Ts
     Ad, Bd, _ = discretize(model.A, model.B, model.G, Ts)  # the state predictor
-    names = model.state_names
-    pos = [names.index(c) for c in ("x", "y", "z")] if {"x", "y", "z"} <= set(names) else []
-    tilt = [names.index(c) for c in ("roll", "pitch")] if {"roll", "pitch"} <= set(names) else []
-    limits = state_limits(cfg, n)
-
-    X = np.full((K, n), np.nan)
-    U = np.full((K, m), np.nan)
-    U_cmd = np.full((K, m), np.nan)  # the first input before clipping (lmpc_cli.metrics.box_figures)
-    solve_s, step_s, late = np.zeros(K), np.zeros(K), np.zeros(K)
-    iters = np.zeros(K, dtype=np.int64)
-    conv = np.zeros(K, dtype=bool)
-    miss = np.zeros(K, dtype=bool)
-    fresh = np.zeros(K, dtype=bool)
+    monitor = Monitor(cfg, plan)
+    rec = Record(plan, tracker, clock=clock)
+    conv, step_s = rec.converged, rec.step_s
+    miss, fresh = rec.deadline_miss, rec.fresh
+    late = np.zeros(K)
     ran = np.zeros(K, dtype=bool)  # the step was computed (not skipped after a late wake-up)
-    status, reason = "completed", ""
-    k_done, consecutive, vehicle_armed, failsafe_states, silent = 0, 0, False, 0, 0
+    reason = ""
+    vehicle_armed, failsafe_states, silent = False, 0, 0
     perf = clock
     own = vehicle is None
     vehicle = vehicle if vehicle is not None else UdpVehicle(url, n, m, Ts)
@@ -230,109 +214,92 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     old_sched = None
     # SIGINT/SIGTERM only raise a flag the loop checks every tick: an exception raised
     # asynchronously inside the compiled solver would not arrive as KeyboardInterrupt
-    stop = contextlib.ExitStack()
-    caught = stop.enter_context(signals_as_flag())
+    guard = Guard(rec, Ts)
     try:
-        tracker.step(0, plan.x[0])  # warm-up: JIT compilation and caches, off the clock
-        if hasattr(tracker, "reset"):
-            tracker.reset()
-        gc.collect()  # before the handshake: a full collection can take longer than a period
-        gc.freeze()
-        old_sched = set_realtime_priority(rt_priority)
-        t_first = _handshake(vehicle, plan.x[0], Ts, handshake_timeout_s, lock_states,
-                             stopped=lambda: caught["signal"] is not None, clock=clock)
-        if caught["signal"] is not None:
-            status, reason = "aborted", signal_reason(caught["signal"], "before the flight started")
-        elif t_first is None:
-            status, reason = "aborted", _no_state_reason(vehicle, url, handshake_timeout_s, n, m)
-        else:
-            x_est, u_prev = vehicle.latest.values.copy(), np.zeros(m)
-            w_hat = np.zeros(n)  # the model's one-step error, for the prediction (see predict_state)
-            stamp_prev = None    # the stamp of the state x_est is, when it is a measurement
-            gc.disable()  # no collector pauses inside the loop (it allocates no reference cycles)
-            wall0 = perf()
-            k, next_report = 0, 10
-            while k < K:
-                deadline = t_first + k * Ts
-                now = perf()
-                if deadline > now:
-                    sleep(deadline - now)
-                wake = perf()
-                lateness = wake - deadline
-                if lateness >= Ts:
-                    # woke a period or more late: skip to the step due now; over the skipped
-                    # periods the vehicle held the last command (logged so, with the prediction)
-                    k_now = min(int((wake - t_first) // Ts), K - 1)
-                    for j in range(k, k_now):
-                        x_est = predict_state(Ad, Bd, x_est, u_prev, w_hat)
-                        X[j], U[j], U_cmd[j], conv[j], miss[j] = x_est, u_prev, u_prev, True, True
-                    k_done = k = k_now
+        with guard:
+            caught = guard.caught
+            tracker.step(0, plan.x[0])  # warm-up: JIT compilation and caches, off the clock
+            if hasattr(tracker, "reset"):
+                tracker.reset()
+            gc.collect()  # before the handshake: a full collection can take longer than a period
+            gc.freeze()
+            old_sched = set_realtime_priority(rt_priority)
+            t_first = _handshake(vehicle, plan.x[0], Ts, handshake_timeout_s, lock_states,
+                                 stopped=lambda: caught["signal"] is not None, clock=clock)
+            if caught["signal"] is not None:
+                reason = signal_reason(caught["signal"], "before the flight started")
+            elif t_first is None:
+                reason = _no_state_reason(vehicle, url, handshake_timeout_s, n, m)
+            else:
+                x_est, u_prev = vehicle.latest.values.copy(), np.zeros(m)
+                w_hat = np.zeros(n)  # the model's one-step error, for the prediction (see predict_state)
+                stamp_prev = None    # the stamp of the state x_est is, when it is a measurement
+                gc.disable()  # no collector pauses inside the loop (it allocates no reference cycles)
+                wall0 = perf()
+                k, next_report = 0, 10
+                while k < K:
                     deadline = t_first + k * Ts
-                    stamp_prev = None
-                if caught["signal"] is not None:
-                    status, reason = "aborted", signal_reason(caught["signal"], f"at t = {k * Ts:.2f} s")
-                    break
-                late[k], ran[k] = lateness, True
-                st = vehicle.poll()
-                t_in = perf()  # the estimate is in hand
-                t_k = k * Ts
-                if st is not None:
-                    if stamp_prev is not None and abs(st.stamp - stamp_prev - Ts) < 0.5 * Ts:
-                        w_hat = update_model_error(w_hat, st.values, x_est, u_prev, Ad, Bd)
-                    x_est, fresh[k], stamp_prev = st.values.copy(), True, st.stamp
-                    if st.armed:
-                        vehicle_armed = True
-                    elif vehicle_armed:
-                        status, reason = "aborted", f"the vehicle disarmed itself at t = {t_k:.2f} s"
+                    now = perf()
+                    if deadline > now:
+                        sleep(deadline - now)
+                    wake = perf()
+                    lateness = wake - deadline
+                    if lateness >= Ts:
+                        # woke a period or more late: skip to the step due now; over the skipped
+                        # periods the vehicle held the last command (logged so, with the prediction)
+                        k_now = min(int((wake - t_first) // Ts), K - 1)
+                        for j in range(k, k_now):
+                            x_est = predict_state(Ad, Bd, x_est, u_prev, w_hat)
+                            rec.hold(j, x_est, u_prev)
+                            miss[j] = True
+                        rec.k_done = k = k_now
+                        deadline = t_first + k * Ts
+                        stamp_prev = None
+                    if caught["signal"] is not None:
+                        reason = signal_reason(caught["signal"], f"at t = {k * Ts:.2f} s")
                         break
-                    failsafe_states += st.failsafe
-                    silent = 0
-                else:
-                    x_est, stamp_prev = predict_state(Ad, Bd, x_est, u_prev, w_hat), None
-                    silent += 1
-                age = wake - vehicle.latest_time
-                if silent >= safety.state_timeout_periods:
-                    status, reason = "aborted", (
-                        f"no fresh state from the vehicle at {silent} consecutive ticks (the newest is "
-                        f"{age / Ts:.1f} periods old) at t = {t_k:.2f} s")
-                    break
-                fault = state_fault(x_est, limits, names, f"at t = {t_k:.2f} s")
-                if fault is not None:
-                    status, reason = "aborted", fault
-                    break
-                ts = perf()
-                res = tracker.step(k, x_est)
-                solve_s[k] = perf() - ts
-                u = res.u0
-                X[k], U[k], iters[k], conv[k] = x_est, u, res.iterations, res.converged
-                U_cmd[k] = commanded_input(tracker, res)
-                k_done = k + 1
-                consecutive = 0 if res.converged else consecutive + 1
-                if consecutive >= safety.max_nonconverged:
-                    status, reason = "aborted", (f"solver did not converge for {consecutive} consecutive "
-                                                 f"steps (t = {t_k:.2f} s)")
-                elif pos and (np.any(x_est[pos] < safety.box_min) or np.any(x_est[pos] > safety.box_max)):
-                    status, reason = "aborted", f"position left the safety box at t = {t_k:.2f} s"
-                elif tilt and np.any(np.abs(x_est[tilt]) > safety.max_tilt):
-                    status, reason = "aborted", f"tilt exceeded {safety.max_tilt:g} rad at t = {t_k:.2f} s"
-                if status != "completed":
-                    step_s[k] = perf() - t_in
-                    break
-                vehicle.send_command(u, armed=True)
-                t_out = perf()
-                step_s[k] = t_out - t_in
-                miss[k] = t_out - deadline > Ts
-                u_prev = u
-                k += 1
-                if progress is not None and (k >= next_report or k == K):
-                    progress(k, K)
-                    next_report = k + 10
-    except KeyboardInterrupt:
-        status, reason = "aborted", f"interrupted by the user at t = {k_done * Ts:.2f} s"
-    except Exception as exc:  # a fault of the controller or the link: disarm, keep the log so far
-        status, reason = "aborted", fault_reason(exc, f"at t = {k_done * Ts:.2f} s")
-    finally:
-        stop.close()
+                    late[k], ran[k] = lateness, True
+                    st = vehicle.poll()
+                    t_in = perf()  # the estimate is in hand
+                    t_k = k * Ts
+                    if st is not None:
+                        if stamp_prev is not None and abs(st.stamp - stamp_prev - Ts) < 0.5 * Ts:
+                            w_hat = update_model_error(w_hat, st.values, x_est, u_prev, Ad, Bd)
+                        x_est, fresh[k], stamp_prev = st.values.copy(), True, st.stamp
+                        if st.armed:
+                            vehicle_armed = True
+                        elif vehicle_armed:
+                            reason = f"the vehicle disarmed itself at t = {t_k:.2f} s"
+                            break
+                        failsafe_states += st.failsafe
+                        silent = 0
+                    else:
+                        x_est, stamp_prev = predict_state(Ad, Bd, x_est, u_prev, w_hat), None
+                        silent += 1
+                    age = wake - vehicle.latest_time
+                    if silent >= safety.state_timeout_periods:
+                        reason = (f"no fresh state from the vehicle at {silent} consecutive ticks (the newest is "
+                                  f"{age / Ts:.1f} periods old) at t = {t_k:.2f} s")
+                        break
+                    reason = monitor.estimate(x_est, k)
+                    if reason is not None:
+                        break
+                    u, _ = rec.solve(k, x_est)
+                    rec.k_done = k + 1
+                    reason = monitor.solved(x_est, conv[k], k)
+                    if reason is not None:
+                        step_s[k] = perf() - t_in
+                        break
+                    vehicle.send_command(u, armed=True)
+                    t_out = perf()
+                    step_s[k] = t_out - t_in
+                    miss[k] = t_out - deadline > Ts
+                    u_prev = u
+                    k += 1
+                    if progress is not None and (k >= next_report or k == K):
+                        progress(k, K)
+                        next_report = k + 10
+    finally:  # after the guard has set a fault's reason and restored the signal handlers
         restore_priority(old_sched)
         if gc_enabled:
             gc.enable()
@@ -342,9 +309,11 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
         link_stats = vehicle.stats()
         if own:
             vehicle.close()
+    reason = guard.reason or reason or ""
     wall = perf() - wall0
+    k_done = rec.k_done
     sl = slice(0, k_done)
-    extra = _figures(late[sl], step_s[sl], solve_s[sl], miss[sl], fresh[sl], ran[sl], Ts)
+    extra = _figures(late[sl], step_s[sl], rec.solve_s[sl], miss[sl], fresh[sl], ran[sl], Ts)
     extra.update({
         "ideal": bool(opts.ideal), "wall_time_s": wall,
         "realtime_factor": (k_done * Ts) / wall if wall > 0 and k_done else 0.0,
@@ -357,17 +326,10 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
         "commands_sent": int(link_stats["sent"].get("command", 0)),
         "heartbeats_sent": int(link_stats["sent"].get("heartbeat", 0)),
         "link_stats": json.dumps(link_stats, sort_keys=True),
-        **controller_facts(tracker),
-        **box_figures(U[sl], U_cmd[sl], model.u_min, model.u_max),
     })
-    for r, c in link_stats["dropped"].items():
-        extra[f"packets_dropped_{r}"] = int(c)
-    return Flight(
-        plan_sha256=plan_sha256, plant=str(url), controller=opts.controller, solver=solver, seed=opts.seed,
-        trial=opts.trial, status=status, status_reason=reason, t=plan.t[sl].copy(), x=X[sl], u=U[sl],
-        x_ref=tracker.x_ref[sl].copy(), u_ref=tracker.u_ref[sl].copy(), x_true=None, solve_s=solve_s[sl],
-        iterations=iters[sl], step_s=step_s[sl], deadline_miss=miss[sl], converged=conv[sl],
-        config_yaml=cfg.to_yaml(), model=model, extra=extra)
+    dropped = {f"packets_dropped_{r}": int(c) for r, c in link_stats["dropped"].items()}
+    return rec.log(plan, plan_sha256, cfg, opts, plant=str(url), solver=solver, reason=reason, extra=extra,
+                   extra_after=dropped)
 
 
 def _figures(late: np.ndarray, step_s: np.ndarray, solve_s: np.ndarray, miss: np.ndarray,

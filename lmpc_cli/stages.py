@@ -22,9 +22,10 @@ from . import learn
 from .artifacts import trial_dirs
 from .config import ExperimentConfig, load_config, load_config_text
 from .errors import ArtifactError, ConfigError, LmpcError
-from .fly import FlyOptions, fly, parse_hold, tracking_errors
+from .flight import FlyOptions, parse_hold
+from .fly import fly
 from .generate import generate, plan_intervals, sample_plan
-from .metrics import median_p99
+from .metrics import median_p99, tracking_errors
 from .models import discretize
 from .plots import plot_report
 from .problem import dynamics_matrices

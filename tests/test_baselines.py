@@ -24,7 +24,8 @@ from lmpc_cli.compare import Recorded, between_instants_violation, fly_controlle
 from lmpc_cli.config import write_config_variant
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError
-from lmpc_cli.fly import FlyOptions, fly
+from lmpc_cli.flight import FlyOptions
+from lmpc_cli.fly import fly
 from lmpc_cli.generate import generate
 from lmpc_cli.models import discretize
 from lmpc_cli.track import Tracker

@@ -75,7 +75,7 @@ def test_foreign_file_to_fly_and_learn(tmp_path):
 
 
 def _rms(flight: Path, plan: Path) -> float:
-    from lmpc_cli.fly import tracking_errors
+    from lmpc_cli.metrics import tracking_errors
 
     return tracking_errors(art.read_flight(flight), art.read_plan(plan))["rms_des_m"]
 

@@ -7,8 +7,10 @@ import pytest
 
 from lmpc_cli import artifacts as art
 from lmpc_cli.config import load_config
-from lmpc_cli.fly import FlyOptions, fly, tracking_errors
+from lmpc_cli.flight import FlyOptions
+from lmpc_cli.fly import fly
 from lmpc_cli.generate import generate
+from lmpc_cli.metrics import tracking_errors
 from tests.helpers import write_config
 
 

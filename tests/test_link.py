@@ -58,8 +58,10 @@ from lmpc_cli import artifacts as art
 from lmpc_cli import realtime, sitl
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError, LmpcError
-from lmpc_cli.fly import FlyOptions, fly, make_plant, tracking_errors
+from lmpc_cli.flight import FlyOptions
+from lmpc_cli.fly import fly, make_plant
 from lmpc_cli.generate import generate
+from lmpc_cli.metrics import tracking_errors
 from lmpc_cli.plants import link
 from lmpc_cli.plants.link import (FLAG_ARMED, FLAG_FAILSAFE, HEADER_SIZE, REJECT_REASONS, MsgType,
                                   SequenceFilter, UdpVehicle, pack, pack_command, pack_heartbeat,

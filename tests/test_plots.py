@@ -20,7 +20,7 @@ import pytest
 from lmpc_cli import artifacts as art
 from lmpc_cli import frames, plots, stages
 from lmpc_cli.errors import ArtifactError
-from lmpc_cli.fly import tracking_errors
+from lmpc_cli.metrics import tracking_errors
 from lmpc_cli.plots.plan import _fig2_states
 
 TS = 0.01  # s, controller period
@@ -264,7 +264,7 @@ def test_plot_compare(tmp_path):
 
 
 def errors(flight: Path, plan: Path | None = None) -> dict:
-    """The xy errors the report and compare figures show (lmpc_cli.fly.tracking_errors)."""
+    """The xy errors the report and compare figures show (lmpc_cli.metrics.tracking_errors)."""
     return tracking_errors(art.read_flight(flight), None if plan is None else art.read_plan(plan))
 
 

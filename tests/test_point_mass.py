@@ -13,8 +13,8 @@ import yaml
 from lmpc_cli import stages, vehicles
 from lmpc_cli.config import load_config, load_config_text
 from lmpc_cli.errors import ConfigError
-from lmpc_cli.fly import tracking_errors
 from lmpc_cli.generate import verify_plan
+from lmpc_cli.metrics import tracking_errors
 from lmpc_cli.vehicles import point_mass
 from tests.helpers import CONFIGS
 

@@ -37,7 +37,8 @@ from lmpc_cli import artifacts as art
 from lmpc_cli.cli import app
 from lmpc_cli.config import load_config, load_config_text
 from lmpc_cli.errors import ArtifactError, ConfigError, LmpcError
-from lmpc_cli.fly import FlyOptions, fly
+from lmpc_cli.flight import FlyOptions
+from lmpc_cli.fly import fly
 from lmpc_cli.generate import generate
 from tests.helpers import CONFIGS, ROOT, write_config
 
@@ -373,7 +374,7 @@ def test_an_implausible_state_aborts_the_udp_flight(small, name, value):
 
 
 def test_state_limits_are_configurable_and_checked(small):
-    from lmpc_cli.fly import state_fault
+    from lmpc_cli.flight import state_fault
 
     _, cfg_path, _, _, _ = small
     base = yaml.safe_load(Path(cfg_path).read_text())

@@ -18,8 +18,10 @@ from lmpc_cli.controllers import make as make_controller
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.estimate import OffsetFree, steady_state_map
-from lmpc_cli.fly import FlyOptions, fly, held_steps, parse_hold, tracking_errors
+from lmpc_cli.flight import FlyOptions, held_steps, parse_hold
+from lmpc_cli.fly import fly
 from lmpc_cli.generate import generate
+from lmpc_cli.metrics import tracking_errors
 from lmpc_cli.models import discretize
 from lmpc_cli.vehicles.flying_platform.sim import SimConfig, Simulator
 from lmpc_cli.vehicles.linear import LinearPlant

@@ -8,7 +8,7 @@ fly a 3 s circle for three trials to keep the suite fast.
 import numpy as np
 
 from lmpc_cli import artifacts as art
-from lmpc_cli.fly import tracking_errors
+from lmpc_cli.metrics import tracking_errors
 from lmpc_cli.stages import run_fly, run_generate, run_learn
 from tests.helpers import write_config
 

@@ -37,9 +37,10 @@ from ..config import load_config, write_config_variant
 from ..controllers import decision_variables
 from ..controllers.dmpc import DMPC
 from ..errors import ConfigError, LmpcError
-from ..fly import FlyOptions, fly, tracking_errors
+from ..flight import FlyOptions
+from ..fly import fly
 from ..generate import generate
-from ..metrics import median_p99
+from ..metrics import median_p99, tracking_errors
 from ..track import Tracker
 
 Progress = Callable[[int, int], None] | None

@@ -16,7 +16,7 @@ labels, display units, atomic saving) and :mod:`.inputs` the inputs figure of
 plans and flights. Artifacts are read only through :mod:`lmpc_cli.artifacts`
 (a file that breaks the contract raises its
 :class:`lmpc_cli.errors.ArtifactError`, naming the file and the item), and
-tracking errors are those of :func:`lmpc_cli.fly.tracking_errors`.
+tracking errors are those of :func:`lmpc_cli.metrics.tracking_errors`.
 """
 
 from .compare import plot_compare

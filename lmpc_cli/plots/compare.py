@@ -10,7 +10,7 @@ from typing import Any, Mapping
 
 from ..artifacts import Flight, Plan, read_flight, read_plan
 from ..errors import ArtifactError
-from ..fly import tracking_errors
+from ..metrics import tracking_errors
 from .style import (DESIRED, DOUBLE, PALETTE, SINGLE, legend_above, make_outdir, mark_start, new_figure,
                     save, set_xy_axes, style_context, xy_index, xy_scale)
 
@@ -26,7 +26,7 @@ def plot_compare(results: Mapping[str, Mapping[str, Any]], outdir: str | os.Path
         path becomes one panel (sorted by K), showing each controller's flight
         of that trial; legend entries carry the RMS xy error against the
         desired path over the task window, or against the plan (``x_ref``)
-        when no plan is given (:func:`lmpc_cli.fly.tracking_errors`).
+        when no plan is given (:func:`lmpc_cli.metrics.tracking_errors`).
     outdir : output folder, created if needed
     pdf : also write a PDF next to the PNG
 

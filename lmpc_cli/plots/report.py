@@ -9,7 +9,7 @@ import numpy as np
 
 from ..artifacts import read_flight, read_plan, trial_dirs
 from ..errors import ArtifactError
-from ..fly import tracking_errors
+from ..metrics import tracking_errors
 from .style import (BLUE, DESIRED, DOUBLE, SINGLE, TRIAL_CMAP, VERMILLION, legend_above, line_handle,
                     make_outdir, mark_direction, mark_start, new_figure, save, set_xy_axes, style_context,
                     xy_index, xy_scale)
@@ -61,7 +61,7 @@ def plot_report(run_dir: str | os.PathLike, outdir: str | os.PathLike | None = N
     Trials are sorted by K. The desired path is trial 1's ``desired/x`` (the
     first trial with a plan if trial 1 has none); each trial's error is taken
     against its own plan's desired path (they are the same task) over the
-    task window, by :func:`lmpc_cli.fly.tracking_errors` as in ``lmpc
+    task window, by :func:`lmpc_cli.metrics.tracking_errors` as in ``lmpc
     report``'s table. ``summary.json`` is not needed.
 
     Writes
