@@ -1,0 +1,131 @@
+"""C step against the Python/numba step on the same states (issue 19).
+
+Flies the plan once with the Python controller (``pmpc``, gfdg/numba) on the simulator,
+records the state estimates, then times, on exactly those states and steps in the same order
+(the same warm starts):
+
+- the C step: ``lmpc_step`` in a compiled harness (``clock_gettime`` around each call, no
+  Python in the loop; the library built with the strict flags ``-std=c99 -Wall -Wextra -Werror -O2``);
+- the Python step: ``Tracker.step`` (stage data, the numba kernel, the warm start), timed with
+  ``perf_counter_ns``.
+
+Each is repeated ``--repeat`` times over the flight; median and p99 of all steps. With
+``--canary`` a 100 Hz canary thread (lmpc_cli.realtime.canary) runs beside and its lateness
+is printed (the share of its wake-ups more than a period late), to tell how loaded the machine was. Usage::
+
+    .venv/bin/python benchmarks/codegen_speed.py configs/circle.yaml [--repeat 5] [--canary]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lmpc_cli import codegen
+from lmpc_cli.config import load_config, write_config_variant
+from lmpc_cli.flight import FlyOptions
+from lmpc_cli.fly import fly
+from lmpc_cli.generate import generate
+from lmpc_cli.realtime import canary
+
+#: seconds of the canary (it covers the timed loops on a loaded machine)
+CANARY_S = 20.0
+
+HARNESS = r"""
+#include <stdio.h>
+#include <time.h>
+#include "lmpc.h"
+static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec * 1e9 + t.tv_nsec; }
+int main(int argc, char **argv)
+{
+    static int ks[100000]; static lmpc_real xs[100000][LMPC_N];
+    int n = 0, i, r, reps = argc > 1 ? atoi(argv[1]) : 1;
+    lmpc_real u[LMPC_M]; lmpc_info info;
+    while (n < 100000 && scanf("%d", &ks[n]) == 1) {
+        for (i = 0; i < LMPC_N; ++i) { double v; if (scanf("%lf", &v) != 1) return 2; xs[n][i] = (lmpc_real)v; }
+        ++n;
+    }
+    lmpc_init();
+    for (r = 0; r < reps; ++r) {
+        lmpc_reset();
+        for (i = 0; i < n; ++i) {
+            double t0 = now(); lmpc_step(ks[i], xs[i], u, &info); double t1 = now();
+            printf("%.0f %d\n", t1 - t0, info.iterations);
+        }
+    }
+    return 0;
+}
+"""
+
+
+def c_times(lib_dir: Path, ks, X, repeat: int, extra: list[str] = ()) -> tuple[np.ndarray, np.ndarray]:
+    src = lib_dir / "bench_main.c"
+    src.write_text("#define _POSIX_C_SOURCE 199309L\n#include <stdlib.h>\n" + HARNESS)
+    cc = codegen.compiler()
+    subprocess.run([cc, *codegen.STRICT, *extra, "-o", "bench", "bench_main.c", "lmpc.c", "lmpc_data.c", "-lm"],
+                   cwd=lib_dir, check=True)
+    inp = "".join(f"{k} " + " ".join(repr(float(v)) for v in x) + "\n" for k, x in zip(ks, X))
+    p = subprocess.run([str(lib_dir / "bench"), str(repeat)], input=inp, capture_output=True, text=True, check=True)
+    a = np.array([ln.split() for ln in p.stdout.splitlines()], dtype=float)
+    return a[:, 0] * 1e-9, a[:, 1]
+
+
+def py_times(tracker, ks, X, repeat: int) -> tuple[np.ndarray, np.ndarray]:
+    t, it = [], []
+    for _ in range(repeat):
+        tracker.reset()
+        for k, x in zip(ks, X):
+            t0 = time.perf_counter_ns()
+            r = tracker.step(int(k), x)
+            t.append(time.perf_counter_ns() - t0)
+            it.append(r.iterations)
+    return np.array(t) * 1e-9, np.array(it)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("config", nargs="?", default="configs/circle.yaml")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--canary", action="store_true", help="run a 100 Hz canary beside (lateness figures)")
+    ap.add_argument("--scale", type=float, default=None, help="simulation.disturbance_scale override")
+    a = ap.parse_args(argv)
+    if a.scale is not None:
+        variant = Path(tempfile.mkdtemp(prefix="lmpc-speed-")) / "config.yaml"
+        write_config_variant(a.config, variant, simulation={"disturbance_scale": a.scale})
+        a.config = str(variant)
+    cfg = load_config(a.config)
+    plan = generate(cfg)
+    tr = codegen.make_tracker(plan, cfg)
+    fl = fly(plan, "bench", cfg, FlyOptions(plant="sim", controller="pmpc", seed=1, trial=1), controller=tr)
+    ks, X = np.arange(fl.t.size), fl.x
+    with tempfile.TemporaryDirectory() as tmp:
+        rep = codegen.generate(plan, cfg, tmp, tracker=tr)
+        guard = canary(CANARY_S) if a.canary else contextlib.nullcontext({})
+        with guard as can:
+            tc, itc = c_times(Path(tmp), ks, X, a.repeat)
+            tn, _ = c_times(Path(tmp), ks, X, a.repeat, ["-O3", "-march=native"])
+            tp, itp = py_times(tr, ks, X, a.repeat)
+    q = lambda v: (1e6 * np.median(v), 1e6 * np.percentile(v, 99))  # noqa: E731
+    best = lambda v: 1e6 * np.median(v.reshape(a.repeat, -1).min(axis=0))  # noqa: E731
+    print(f"{a.config}: {fl.t.size} steps x {a.repeat}, n={plan.model.n} m={plan.model.m} s={tr.s} "
+          f"({rep['tables']} tables, {rep['const_bytes_total']} B const)")
+    for name, t, it in (("C step (-O2)", tc, itc), ("C step (-O3 -march=native)", tn, itc),
+                        ("Python step (" + tr.solver.backend + ")", tp, itp)):
+        print(f"{name:28s} median {q(t)[0]:7.2f} us  p99 {q(t)[1]:7.2f} us  max {1e6 * t.max():8.1f} us  "
+              f"per-step best of {a.repeat}: median {best(t):6.2f} us  iterations p99 {np.percentile(it, 99):.0f}")
+    print(f"iterations equal at {100 * np.mean(itc == itp):.1f}% of the steps")
+    if a.canary:
+        print(f"canary 100 Hz beside ({CANARY_S:g} s): {100 * can.get('late', 1.0):.1f}% of its wake-ups more "
+              "than a period late (the host's share of deadline misses)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
