@@ -169,7 +169,7 @@ def test_float_precision(fp, tmp_path):
     ctl.reset()
     worst = max(np.max(np.abs(ctl.step(k, x).u0 - fp.flight.u[k]) / fp.range)
                 for k, x in enumerate(fp.flight.x))
-    assert worst <= 1e-2  # single precision: the inputs, not the status, are what is checked
+    assert worst <= 1e-4  # single precision: the inputs, not the status, are what is checked
 
 
 def test_forced_non_convergence_status_codes(tmp_path):

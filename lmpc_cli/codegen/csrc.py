@@ -55,6 +55,9 @@ static lmpc_real side[NW], val[NW], Lc[NW * NW], r0[NW], q0[NW], q1[NW], qW[NW];
 static lmpc_real gbuf[NY], rbuf[NW], un_ref[NW], q_prev[NW], u_prev[NW], qb[NW], ubar[NW], qn[NW], un[NW];
 static lmpc_real eta_x[NX], y[NY], z[NX + NW], bneg[NY], c2[NY], e2[NW], q2[NW], dx[NX], dy[NY], tx[NX];
 static lmpc_real st_bdyn[NX], st_b0[NN], st_lb[NW], st_ub[NW], st_ur0[MM];
+#if LMPC_COMPACT
+static lmpc_real st_ur0w[NW];
+#endif
 #if !LMPC_HX_DIAG
 static lmpc_real hxe[NX];
 #endif
@@ -66,13 +69,22 @@ static lmpc_real clip(lmpc_real v, lmpc_real lo, lmpc_real hi)
     return (hi < t) ? hi : t;         /* min(., hi) */
 }
 
-/* out = AT^T x for a dense row-major AT (rows x cols) */
+/* out = AT^T x for a dense row-major AT (rows x cols); four rows per pass, each out[j] still
+ * summed in the order of the rows (((out + a0 x0) + a1 x1) + ...) */
 static void mvT(const lmpc_real *restrict AT, int rows, int cols, const lmpc_real *restrict x,
                 lmpc_real *restrict out)
 {
-    int i, j;
+    int i = 0, j;
     for (j = 0; j < cols; ++j) out[j] = LR(0.0);
-    for (i = 0; i < rows; ++i) {
+    for (; i + 3 < rows; i += 4) {
+        const lmpc_real x0 = x[i], x1 = x[i + 1], x2 = x[i + 2], x3 = x[i + 3];
+        const lmpc_real *restrict a0 = AT + (long)i * cols;
+        const lmpc_real *restrict a1 = a0 + cols;
+        const lmpc_real *restrict a2 = a1 + cols;
+        const lmpc_real *restrict a3 = a2 + cols;
+        for (j = 0; j < cols; ++j) out[j] = out[j] + a0[j] * x0 + a1[j] * x1 + a2[j] * x2 + a3[j] * x3;
+    }
+    for (; i < rows; ++i) {
         const lmpc_real xi = x[i];
         if (xi != LR(0.0)) {
             const lmpc_real *restrict a = AT + (long)i * cols;
@@ -149,11 +161,14 @@ static void aeq_mul(const lmpc_real *restrict ex, const lmpc_real *restrict wv, 
             if (ail != LR(0.0))
                 for (a = 0; a < SS; ++a) out[i * SS + a] += ail * ex[l * SS + a];
         }
-        for (l = 0; l < SS; ++l) {     /* - (M^T ex_i): M^T upper triangular, (M^T)_{a,l} = M_{l,a} */
-            const lmpc_real el = ex[i * SS + l];
-            const lmpc_real *restrict row = lmpc_M + l * SS;
-            for (a = 0; a <= l; ++a) out[i * SS + a] -= row[a] * el;
-            acc0 += lmpc_tau0[l] * el;
+        {   /* - (M^T ex_i), M = -lambda I - 2 lambda (strictly lower ones), eq. (4): a suffix sum */
+            lmpc_real suffix = LR(0.0);
+            for (a = SS - 1; a >= 0; --a) {
+                const lmpc_real ea = ex[i * SS + a];
+                out[i * SS + a] += LMPC_LAMBDA * ea + LR(2.0) * LMPC_LAMBDA * suffix;
+                suffix += ea;
+                acc0 += lmpc_tau0[a] * ea;
+            }
         }
         out[NX + i] = acc0;
     }
@@ -163,6 +178,7 @@ static void aeq_mul(const lmpc_real *restrict ex, const lmpc_real *restrict wv, 
 static void axT_mul(const lmpc_real *restrict yv, lmpc_real *restrict out)
 {
     int i, l, a, b_;
+    (void)a;
     for (l = 0; l < NX; ++l) out[l] = LR(0.0);
     for (i = 0; i < NN; ++i)
         for (l = 0; l < NN; ++l) {
@@ -173,10 +189,13 @@ static void axT_mul(const lmpc_real *restrict yv, lmpc_real *restrict out)
     for (l = 0; l < NN; ++l) {
         const lmpc_real y0 = yv[NX + l];
         for (b_ = 0; b_ < SS; ++b_) out[l * SS + b_] += lmpc_tau0[b_] * y0;
-        for (a = 0; a < SS; ++a) {    /* - (M y_l): (M)_{b,a} = (M^T)_{a,b}, nonzero for b >= a */
-            const lmpc_real ya = yv[l * SS + a];
-            const lmpc_real *restrict row = lmpc_Mt + a * SS;
-            for (b_ = a; b_ < SS; ++b_) out[l * SS + b_] -= row[b_] * ya;
+        {   /* - (M y_l), M of eq. (4): a prefix sum */
+            lmpc_real prefix = LR(0.0);
+            for (b_ = 0; b_ < SS; ++b_) {
+                const lmpc_real yb = yv[l * SS + b_];
+                out[l * SS + b_] += LMPC_LAMBDA * yb + LR(2.0) * LMPC_LAMBDA * prefix;
+                prefix += yb;
+            }
         }
     }
 }
@@ -612,18 +631,22 @@ static void stage(int k)
     rj = lmpc_r + (long)jj * NN * SP;
     eu = lmpc_eta_u + (long)jj * MM * SP;
     reference(k);
-    for (p = 0; p < NN; ++p)
-        for (a = 0; a < SS; ++a) {
-            lmpc_real acc = LR(0.0);
-            for (l = 0; l < SP; ++l) acc += Sd[a * SP + l] * rj[p * SP + l];
-            st_bdyn[p * SS + a] = acc;
+    for (p = 0; p < NX; ++p) st_bdyn[p] = LR(0.0);
+    for (p = 0; p < NN; ++p)          /* Sd, Phi stored transposed: (s_p, s), (s_p, s_c) */
+        for (l = 0; l < SP; ++l) {
+            const lmpc_real rl = rj[p * SP + l];
+            for (a = 0; a < SS; ++a) st_bdyn[p * SS + a] += rl * Sd[l * SS + a];
+        }
+    for (p = 0; p < NW; ++p) st_ur0w[p] = LR(0.0);
+    for (p = 0; p < MM; ++p)
+        for (l = 0; l < SP; ++l) {
+            const lmpc_real el = eu[p * SP + l];
+            for (r = 0; r < LMPC_SC; ++r) st_ur0w[p * LMPC_SC + r] += el * Phi[l * LMPC_SC + r];
         }
     for (p = 0; p < MM; ++p)
         for (r = 0; r < LMPC_SC; ++r) {
-            lmpc_real acc = LR(0.0);
-            for (l = 0; l < SP; ++l) acc += Phi[r * SP + l] * eu[p * SP + l];
-            st_lb[p * LMPC_SC + r] = lmpc_u_min[p] - acc;   /* u_min - F eta_u,ref <= w' */
-            st_ub[p * LMPC_SC + r] = lmpc_u_max[p] - acc;
+            st_lb[p * LMPC_SC + r] = lmpc_u_min[p] - st_ur0w[p * LMPC_SC + r];   /* u_min - F eta_u,ref <= w' */
+            st_ub[p * LMPC_SC + r] = lmpc_u_max[p] - st_ur0w[p * LMPC_SC + r];
         }
 #else
     int i;
