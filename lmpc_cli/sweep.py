@@ -45,7 +45,7 @@ import h5py
 import numpy as np
 import yaml
 
-from . import safe_yaml
+from . import __version__, safe_yaml
 from .artifacts import check_output, write_text_atomic
 from .config import load_config_text
 from .controllers import NAMES as CONTROLLERS
@@ -589,8 +589,7 @@ def _execute(todo: list[RunSpec], out: Path, scheduler: str | None, workers: int
                 owned.append(cluster)
                 client = Client(cluster)
                 owned.append(client)
-        nworkers = len(client.scheduler_info().get("workers", {}))
-        log(f"dask: {client.scheduler.address}, {nworkers} workers")
+        _check_workers(client, out, log)
         client.subscribe_topic(TOPIC, on_event)
         token = uuid.uuid4().hex[:8]
         futures = {client.submit(execute_run, str(out.resolve()), spec, key=f"lmpc-run-{spec.run_id}-{token}",
@@ -636,6 +635,27 @@ def _execute(todo: list[RunSpec], out: Path, scheduler: str | None, workers: int
                 obj.close()
             except Exception:  # noqa: BLE001 - closing a cluster that is already gone
                 pass
+
+
+def worker_facts(out_dir: str) -> dict:
+    """What a worker says of itself before the runs: its lmpc version and whether it sees DIR."""
+    return {"version": __version__, "sees_out": os.path.isdir(out_dir), "host": socket.gethostname()}
+
+
+def _check_workers(client: Any, out: Path, log: Callable[[str], None]) -> None:
+    """Each worker can import this lmpc (else a ConfigError before any run) and should see DIR."""
+    try:
+        facts = client.run(worker_facts, str(out.resolve()))
+    except Exception as exc:  # a worker without the package cannot even read the function
+        raise ConfigError(f"the Dask workers cannot run lmpc ({_one_line(exc)}); install this lmpc-cli on "
+                          "every worker (docs/sweep.md)") from None
+    log(f"dask: {client.scheduler.address}, {len(facts)} workers")
+    for addr, f in facts.items():
+        if f["version"] != __version__:
+            log(f"warning: worker {addr} runs lmpc {f['version']}, this is {__version__}: results may differ")
+        if not f["sees_out"]:
+            log(f"warning: worker {addr} ({f['host']}) does not see {out.resolve()}: its runs' artifacts stay on "
+                "its disk and a rerun cannot skip them; give -o a folder shared by all workers")
 
 
 def _failed(spec: RunSpec, exc: BaseException, out: Path) -> dict:

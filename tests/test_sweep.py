@@ -151,7 +151,7 @@ def cluster(tmp_path_factory):
         client = Client(address, timeout=60)
         client.wait_for_workers(2, timeout=120)
         yield address, client
-        client.close()
+        client.shutdown()  # the scheduler and the workers close; faster than a signal to each
     finally:
         for p in reversed(procs):
             p.terminate()
@@ -339,3 +339,47 @@ def test_killing_the_whole_sweep_and_rerunning_runs_only_the_unfinished(tmp_path
     for rid, mtime in done.items():
         assert (out / "runs" / rid / sw.RESULT).stat().st_mtime_ns == mtime
         assert len(_starts(out / "runs" / rid)) == 1
+
+
+def test_an_aborted_flight_ends_its_run_which_is_finished(swept, cluster):
+    """A safety limit hit in trial 1 (a 0.001 rad tilt limit): the run is aborted, trial 2 not
+    flown, the flight in flight.aborted.h5; an aborted run is a result, so a rerun skips it."""
+    _, out, _, _, _ = swept
+    address, _ = cluster
+    spec = sw.load_sweep(small_sweep(out.parent / "abort.yaml", grid="safety.max_tilt: [0.001]",
+                                     controllers="[lqr]"))
+    summary = sw.run_sweep(spec, out, scheduler=address, plots=True)
+    assert summary["aborted"] == 1 and summary["failed"] == 0
+    d = out / "runs" / spec.runs[0].run_id
+    assert (d / "trial_1" / "flight.aborted.h5").is_file() and not (d / "trial_1" / "flight.h5").exists()
+    rows = sw.read_table(out / "results.csv")
+    assert [r["status"] for r in rows] == ["aborted", "not flown"]
+    assert "tilt" in rows[0]["error"] and rows[1]["error"] == "trial 1 aborted"
+    assert "| aborted |" in (out / "summary.md").read_text()
+    assert sw.run_sweep(spec, out, scheduler=address, plots=False)["ran"] == 0
+
+
+def test_the_workers_are_checked_before_any_run(swept, cluster, tmp_path):
+    _, out, _, _, _ = swept
+    _, client = cluster
+    facts = client.run(sw.worker_facts, str(out))
+    assert len(facts) == 2 and all(f["sees_out"] and f["version"] == sw.__version__ for f in facts.values())
+
+    class NoLmpc:  # a cluster whose workers lack the package: they cannot read the function
+        def run(self, fn, *args):
+            raise ModuleNotFoundError("No module named 'lmpc_cli'")
+
+    with pytest.raises(ConfigError, match=r"^the Dask workers cannot run lmpc \(ModuleNotFoundError: No module "
+                                          r"named 'lmpc_cli'\); install this lmpc-cli on every worker"):
+        sw._check_workers(NoLmpc(), tmp_path, print)
+
+    class Elsewhere:
+        scheduler = type("S", (), {"address": "tcp://10.0.0.1:8786"})()
+
+        def run(self, fn, *args):
+            return {"tcp://10.0.0.2:1": {"version": "0.0", "sees_out": False, "host": "node2"}}
+
+    said: list[str] = []
+    sw._check_workers(Elsewhere(), tmp_path, said.append)
+    assert said[0] == "dask: tcp://10.0.0.1:8786, 1 workers"
+    assert "runs lmpc 0.0" in said[1] and "node2" in said[2] and "shared by all workers" in said[2]
