@@ -22,7 +22,7 @@ from ..errors import ArtifactError, ConfigError, RunTimeFailure
 from .generator import (FILES, STRICT, build, compiler, fingerprint, generate, make_tracker, object_sizes,
                         stack_usage)
 
-__all__ = ["CController", "CResult", "FILES", "STRICT", "build", "compiler", "fingerprint", "generate",
+__all__ = ["CController", "CResult", "FILES", "STRICT", "build", "compiler", "export", "fingerprint", "generate",
            "make_c", "make_tracker", "object_sizes", "stack_usage", "PREFIX"]
 
 #: ``--controller c:DIR``
@@ -149,6 +149,22 @@ class CController:
         sz = self.meta["sizes"]
         n, m, s = sz["n"], sz["m"], sz["s"]
         return {"variables": n * s + m * s, "equalities": n * s + n, "inequalities": m * sz["s_c"]}
+
+
+def export(plan: Plan, cfg, out_dir: str | Path, plan_path: str | Path = "plan", precision: str = "double",
+           tables: str = "auto") -> dict:
+    """``lmpc codegen``: the C library of ``plan``'s controller tuned by ``cfg`` (a checked plan, see
+    ``stages.check_plan``), after checking that ``cfg`` is the plan's model and sampling time.
+
+    Returns the report of :func:`generate`. ArtifactError when the config does not match the plan.
+    """
+    if cfg.model.fingerprint() != plan.model.fingerprint():
+        raise ArtifactError(f"{plan_path}: plan was made for another model than the configuration describes "
+                            f"({plan.model.name}, n={plan.model.n}, m={plan.model.m}); regenerate it")
+    if not np.isclose(cfg.controller.Ts, plan.Ts):
+        raise ArtifactError(f"{plan_path}: plan made for Ts={plan.Ts:g}, the configuration has "
+                            f"Ts={cfg.controller.Ts:g}")
+    return generate(plan, cfg, out_dir, precision=precision, tables=tables)
 
 
 def make_c(plan: Plan, cfg, solver: str | None = None, lib_dir: str | Path | None = None, **opts) -> CController:

@@ -69,13 +69,12 @@ static lmpc_real clip(lmpc_real v, lmpc_real lo, lmpc_real hi)
     return (hi < t) ? hi : t;         /* min(., hi) */
 }
 
-/* out = AT^T x for a dense row-major AT (rows x cols); four rows per pass, each out[j] still
+/* out += AT^T x for a dense row-major AT (rows x cols); four rows per pass, each out[j] still
  * summed in the order of the rows (((out + a0 x0) + a1 x1) + ...) */
-static void mvT(const lmpc_real *restrict AT, int rows, int cols, const lmpc_real *restrict x,
-                lmpc_real *restrict out)
+static void mvT_acc(const lmpc_real *restrict AT, int rows, int cols, const lmpc_real *restrict x,
+                    lmpc_real *restrict out)
 {
     int i = 0, j;
-    for (j = 0; j < cols; ++j) out[j] = LR(0.0);
     for (; i + 3 < rows; i += 4) {
         const lmpc_real x0 = x[i], x1 = x[i + 1], x2 = x[i + 2], x3 = x[i + 3];
         const lmpc_real *restrict a0 = AT + (long)i * cols;
@@ -91,6 +90,15 @@ static void mvT(const lmpc_real *restrict AT, int rows, int cols, const lmpc_rea
             for (j = 0; j < cols; ++j) out[j] += a[j] * xi;
         }
     }
+}
+
+/* out = AT^T x */
+static void mvT(const lmpc_real *restrict AT, int rows, int cols, const lmpc_real *restrict x,
+                lmpc_real *restrict out)
+{
+    int j;
+    for (j = 0; j < cols; ++j) out[j] = LR(0.0);
+    mvT_acc(AT, rows, cols, x, out);
 }
 
 /* out = AT^T x, AT^T stored by rows without its exact zeros: out[j] = sum_i AT[i][j] x[i],
@@ -121,25 +129,16 @@ static void awT_mul(const lmpc_real *restrict x, lmpc_real *restrict out)
             if (bli != LR(0.0))
                 for (a = 0; a < SS; ++a) tm_[i * SS + a] += bli * x[l * SS + a];
         }
-    for (i = 0; i < MM; ++i)
-        for (a = 0; a < SS; ++a) {
-            const lmpc_real t = tm_[i * SS + a];
-            const lmpc_real *restrict row = lmpc_Tci + a * SS;   /* out_i += t (T_c^{-1})_{a,:} */
-            for (r = 0; r < SS; ++r) out[i * SS + r] += t * row[r];
-        }
+    (void)r;
+    for (i = 0; i < MM; ++i) mvT_acc(lmpc_Tci, SS, SS, tm_ + i * SS, out + i * SS);   /* out_i = T_c^{-T} tm_i */
 }
 
 /* out (NX) = the x-rows of A_w v (v of NW; the last n rows of A_w are zero) */
 static void aw_mul(const lmpc_real *restrict v, lmpc_real *restrict out)
 {
     int i, l, a, r;
-    for (i = 0; i < MM * SS; ++i) tm_[i] = LR(0.0);
-    for (i = 0; i < MM; ++i)
-        for (r = 0; r < SS; ++r) {
-            const lmpc_real t = v[i * SS + r];
-            const lmpc_real *restrict row = lmpc_TciT + r * SS;  /* tm_i += v_ir (T_c^{-1})_{:,r} */
-            for (a = 0; a < SS; ++a) tm_[i * SS + a] += t * row[a];
-        }
+    (void)r;
+    for (i = 0; i < MM; ++i) mvT(lmpc_TciT, SS, SS, v + i * SS, tm_ + i * SS);   /* tm_i = T_c^{-1} v_i */
     for (l = 0; l < NN * SS; ++l) out[l] = LR(0.0);
     for (l = 0; l < NN; ++l)
         for (i = 0; i < MM; ++i) {
