@@ -16,7 +16,7 @@ from lmpc_cli import generate as gen
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.trajectories import Desired
-from tests.helpers import CONFIGS, write_config
+from tests.helpers import CONFIGS, circle_variant, write_config
 
 
 @pytest.fixture(scope="module")
@@ -247,10 +247,9 @@ def test_duration_a_multiple_of_T_and_explicit_instants(tmp_path):
 
 def _learned_for(cfg, seed=40, scale=0.05):
     from lmpc_cli import artifacts as art
-    from lmpc_cli.trajectories import desired_from_mapping
 
     model, b, Ts = cfg.model, cfg.basis, cfg.controller.Ts
-    d = desired_from_mapping(cfg.trajectory, model.state_names)
+    d = cfg.trajectory.desired(model.state_names)
     N = int(np.ceil(d.duration / cfg.generation.T - 1e-9))
     K = N * int(round(cfg.generation.T / Ts))
     N_v = int(np.ceil(K * Ts / cfg.learning.T_v - 1e-9))
@@ -265,9 +264,6 @@ def test_plan_with_a_learned_disturbance_meets_40_24_21_22(tmp_path):
     """One plan with a learned eta_v, all in one test: eta_v,j the fit shifted by (27), (40) with
     G kron I_s, (24) at j = 0 with the disturbance's share, (21)-(22), offsets, stats."""
     import scipy.linalg
-
-    from lmpc_cli.trajectories import desired_from_mapping
-    from tests.conftest import circle_variant
 
     cfg = circle_variant(tmp_path, period=1.5, lead_in=0.2, lead_out=0.2)
     lr = _learned_for(cfg)
@@ -293,7 +289,7 @@ def test_plan_with_a_learned_disturbance_meets_40_24_21_22(tmp_path):
                                    atol=1e-9)
         np.testing.assert_allclose(U0 @ plan.eta_u[j], UT @ plan.eta_u[j - 1], atol=1e-9)
     W = plan.N_pred * T
-    d = desired_from_mapping(cfg.trajectory, model.state_names)
+    d = cfg.trajectory.desired(model.state_names)
     off = [model.state_names.index(c) for c in ("x", "y", "z", "yaw")]
     for j in range(N):
         np.testing.assert_allclose(plan.x_b[j, off], d.at(np.array([j * T + W]))[0, off], atol=1e-12)
@@ -303,8 +299,6 @@ def test_plan_with_a_learned_disturbance_meets_40_24_21_22(tmp_path):
 def test_intervals_with_active_box_are_counted(tmp_path):
     """stats['intervals_with_active_box']: the intervals whose sampled input (23) touches a bound
     (a 1 s circle: the box binds on both sides, on a few intervals; the bounds hold there)."""
-    from tests.conftest import circle_variant
-
     cfg = circle_variant(tmp_path, period=1.0, lead_in=0.2, lead_out=0.2)
     plan = gen.generate(cfg)
     m = cfg.model.m
@@ -326,8 +320,6 @@ def test_intervals_with_active_box_are_counted(tmp_path):
 
 def test_check_learned_refuses_each_mismatch_alone(tmp_path):
     from lmpc_cli.errors import ArtifactError
-    from tests.conftest import circle_variant
-
     cfg = circle_variant(tmp_path, period=1.5, lead_in=0.2, lead_out=0.2)
     lr = _learned_for(cfg)
     K = lr.v_mean.shape[0]
@@ -523,8 +515,6 @@ def test_an_answer_outside_the_box_is_never_kept(tmp_path, monkeypatch, side, by
     """generate() checks the interval's solution against (23) itself: a solver answer 1e-6 above
     u_max (or below u_min) at one instant, or no answer, at interval 3 is an InfeasibleError."""
     from lmpc_cli.errors import InfeasibleError
-    from tests.conftest import circle_variant
-
     cfg = circle_variant(tmp_path, period=1.5, lead_in=0.2, lead_out=0.2)
     real = gen._solve_interval
     calls = []
