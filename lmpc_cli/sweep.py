@@ -637,9 +637,16 @@ def _execute(todo: list[RunSpec], out: Path, scheduler: str | None, workers: int
                 pass
 
 
+#: the variables that hold numpy's BLAS to one thread: a run's last bits depend on the thread count
+#: (Dask's nanny sets them to 1 in every worker it starts, distributed.nanny.pre-spawn-environ)
+BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def worker_facts(out_dir: str) -> dict:
-    """What a worker says of itself before the runs: its lmpc version and whether it sees DIR."""
-    return {"version": __version__, "sees_out": os.path.isdir(out_dir), "host": socket.gethostname()}
+    """What a worker says of itself before the runs: its lmpc version, whether it sees DIR and
+    whether its BLAS is held to one thread."""
+    return {"version": __version__, "sees_out": os.path.isdir(out_dir), "host": socket.gethostname(),
+            "one_blas_thread": all(os.environ.get(v) == "1" for v in BLAS_THREADS)}
 
 
 def _check_workers(client: Any, out: Path, log: Callable[[str], None]) -> None:
@@ -653,6 +660,10 @@ def _check_workers(client: Any, out: Path, log: Callable[[str], None]) -> None:
     for addr, f in facts.items():
         if f["version"] != __version__:
             log(f"warning: worker {addr} runs lmpc {f['version']}, this is {__version__}: results may differ")
+        if not f.get("one_blas_thread", True):
+            log(f"warning: worker {addr} may run BLAS on several threads ({', '.join(BLAS_THREADS)} not 1): "
+                "its results may differ in the last bits from another worker's; start workers with a nanny "
+                "(the default of dask worker) or with those variables set to 1")
         if not f["sees_out"]:
             log(f"warning: worker {addr} ({f['host']}) does not see {out.resolve()}: its runs' artifacts stay on "
                 "its disk and a rerun cannot skip them; give -o a folder shared by all workers")

@@ -248,17 +248,20 @@ def test_the_table_has_a_row_per_run_and_trial(swept):
 
 
 def test_a_run_is_the_same_without_dask(swept, tmp_path):
-    """A run on a worker (one of them resumed after its worker was killed) gives the numbers of
-    the same run in this process, without Dask: tables equal apart from the timing columns."""
+    """A run on a worker (the one resumed after its worker was killed) gives the numbers of the
+    same run in a plain process without Dask, with BLAS on one thread as on the workers (the last
+    bits depend on the thread count): the tables are equal apart from the timing columns."""
     spec, out, _, killed, _ = swept
-    run = next(r for r in spec.runs if r.run_id == killed["run"])
-    res = sw.execute_run(str(tmp_path), run)
-    assert res["status"] == "completed"
-    sub = dataclasses.replace(spec, runs=(run,))
-    sw.write_table(sw.results_table(sub, {run.run_id: res}), tmp_path, sub)
-    full = [r for r in sw.read_table(out / "results.csv") if r["run_id"] == run.run_id]
+    index = next(i for i, r in enumerate(spec.runs) if r.run_id == killed["run"])
+    code = (f"import dataclasses\nfrom pathlib import Path\nfrom lmpc_cli import sweep as sw\ns = sw.load_sweep({str(spec.source)!r})\n"
+            f"run = s.runs[{index}]\nres = sw.execute_run({str(tmp_path)!r}, run)\n"
+            f"sub = dataclasses.replace(s, runs=(run,))\n"
+            f"sw.write_table(sw.results_table(sub, {{run.run_id: res}}), Path({str(tmp_path)!r}), sub)\n")
+    env = {**os.environ, **{v: "1" for v in sw.BLAS_THREADS}}
+    subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, check=True, timeout=300)
+    full = [r for r in sw.read_table(out / "results.csv") if r["run_id"] == killed["run"]]
     alone = sw.read_table(tmp_path / "results.csv")
-    assert len(full) == len(alone) == 2
+    assert len(full) == len(alone) == 2 and alone[0]["status"] == "completed"
     for a, b in zip(full, alone):
         assert {c: v for c, v in a.items() if c not in sw.TIMING_COLUMNS} == \
             {c: v for c, v in b.items() if c not in sw.TIMING_COLUMNS}
@@ -363,7 +366,8 @@ def test_the_workers_are_checked_before_any_run(swept, cluster, tmp_path):
     _, out, _, _, _ = swept
     _, client = cluster
     facts = client.run(sw.worker_facts, str(out))
-    assert len(facts) == 2 and all(f["sees_out"] and f["version"] == sw.__version__ for f in facts.values())
+    assert len(facts) == 2 and all(f["sees_out"] and f["version"] == sw.__version__ and f["one_blas_thread"]
+                                   for f in facts.values())
 
     class NoLmpc:  # a cluster whose workers lack the package: they cannot read the function
         def run(self, fn, *args):
@@ -377,9 +381,11 @@ def test_the_workers_are_checked_before_any_run(swept, cluster, tmp_path):
         scheduler = type("S", (), {"address": "tcp://10.0.0.1:8786"})()
 
         def run(self, fn, *args):
-            return {"tcp://10.0.0.2:1": {"version": "0.0", "sees_out": False, "host": "node2"}}
+            return {"tcp://10.0.0.2:1": {"version": "0.0", "sees_out": False, "host": "node2",
+                                         "one_blas_thread": False}}
 
     said: list[str] = []
     sw._check_workers(Elsewhere(), tmp_path, said.append)
     assert said[0] == "dask: tcp://10.0.0.1:8786, 1 workers"
-    assert "runs lmpc 0.0" in said[1] and "node2" in said[2] and "shared by all workers" in said[2]
+    assert "runs lmpc 0.0" in said[1] and "BLAS on several threads" in said[2]
+    assert "node2" in said[3] and "shared by all workers" in said[3]
