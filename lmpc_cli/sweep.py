@@ -560,7 +560,10 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, scheduler: str | N
 def _execute(todo: list[RunSpec], out: Path, scheduler: str | None, workers: int | None, client: Any,
              connect_timeout_s: float, state: SweepProgress, results: dict, progress, log, t0: float) -> None:
     """Submit the runs, follow them to the end (the progress), collect their results."""
-    from distributed import Client, LocalCluster
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise ConfigError(f"lmpc sweep needs Dask ({_one_line(exc)}): pip install 'dask[distributed]'") from None
 
     running: dict[str, str] = {}
     owned: list[Any] = []
