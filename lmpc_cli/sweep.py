@@ -499,7 +499,7 @@ def default_workers() -> int:
 def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, scheduler: str | None = None,
               workers: int | None = None, progress: Callable[[SweepProgress], None] | None = None,
               log: Callable[[str], None] | None = None, plots: bool = True, client: Any = None,
-              connect_timeout_s: float = 30.0) -> dict:
+              connect_timeout_s: float = 30.0, wait_timeout_s: float = 600.0) -> dict:
     """Run a sweep on Dask; write the table, summary.md and the plots; return the summary.
 
     Parameters
@@ -513,6 +513,8 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, scheduler: str | N
     log : called with one line per event (runs to do, each run's end)
     plots : draw ``error_vs_<key>.png``
     client : an existing ``distributed.Client`` to use (then scheduler and workers are ignored)
+    connect_timeout_s, wait_timeout_s : how long to try to reach the scheduler, and to wait for
+        ``workers`` workers on it, before a ConfigError
 
     Returns
     -------
@@ -542,7 +544,8 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, scheduler: str | N
     state = SweepProgress(total=len(todo), skipped=len(sw.runs) - len(todo))
     log(f"sweep {sw.source}: {len(sw.runs)} runs, {state.skipped} finished before (skipped), {len(todo)} to run")
     if todo:
-        _execute(todo, out, scheduler, workers, client, connect_timeout_s, state, results, progress, log, t0)
+        _execute(todo, out, scheduler, workers, client, (connect_timeout_s, wait_timeout_s), state, results,
+                 progress, log, t0)
     rows = results_table(sw, results)
     written = write_table(rows, out, sw)
     counts = {s: sum(1 for r in sw.runs if results[r.run_id]["status"] == s) for s in ("completed", "aborted",
@@ -558,8 +561,9 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, scheduler: str | N
 
 
 def _execute(todo: list[RunSpec], out: Path, scheduler: str | None, workers: int | None, client: Any,
-             connect_timeout_s: float, state: SweepProgress, results: dict, progress, log, t0: float) -> None:
+             timeouts: tuple[float, float], state: SweepProgress, results: dict, progress, log, t0: float) -> None:
     """Submit the runs, follow them to the end (the progress), collect their results."""
+    connect_timeout_s, wait_timeout_s = timeouts
     try:
         from distributed import Client, LocalCluster
     except ImportError as exc:
@@ -584,7 +588,12 @@ def _execute(todo: list[RunSpec], out: Path, scheduler: str | None, workers: int
                 owned.append(client)
                 if workers is not None:
                     log(f"waiting for {workers} workers on {scheduler}")
-                    client.wait_for_workers(workers)
+                    try:
+                        client.wait_for_workers(workers, timeout=wait_timeout_s)
+                    except TimeoutError:
+                        have = len(client.scheduler_info().get("workers", {}))
+                        raise ConfigError(f"--workers: {scheduler} has {have} of {workers} workers after "
+                                          f"{wait_timeout_s:g} s") from None
             else:
                 n = workers or default_workers()
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,

@@ -389,3 +389,14 @@ def test_the_workers_are_checked_before_any_run(swept, cluster, tmp_path):
     assert said[0] == "dask: tcp://10.0.0.1:8786, 1 workers"
     assert "runs lmpc 0.0" in said[1] and "BLAS on several threads" in said[2]
     assert "node2" in said[3] and "shared by all workers" in said[3]
+
+
+def test_an_unreachable_scheduler_or_too_few_workers_is_one_error(tmp_path, cluster):
+    path = small_sweep(tmp_path / "s.yaml", grid="seed: [0]", controllers="[lqr]")
+    address = f"tcp://127.0.0.1:{_free_port()}"  # nothing listens there
+    with pytest.raises(ConfigError, match=f"^--scheduler: cannot connect to {address} ") as exc:
+        sw.run_sweep(path, tmp_path / "out", scheduler=address, connect_timeout_s=1)
+    assert "\n" not in str(exc.value)
+    with pytest.raises(ConfigError, match=r"^--workers: tcp://127.0.0.1:\d+ has 2 of 3 workers after 1 s$"):
+        sw.run_sweep(path, tmp_path / "out", scheduler=cluster[0], workers=3, wait_timeout_s=1)
+    assert not list((tmp_path / "out" / "runs").iterdir())
