@@ -30,7 +30,8 @@ from typing import Any, Mapping, Protocol
 
 from ..errors import ConfigError
 from ..models import LinearModel
-from . import flying_platform, linear, point_mass
+from ..validate import unknown_name
+from . import flying_platform, linear, point_mass, px4_quadrotor
 from .linear import LinearPlant, LinearSimulation
 from .plant import Plant
 
@@ -46,6 +47,10 @@ class Vehicle(Protocol):
 
     kind: str
     default_weights: tuple[list, list] | None
+    #: the keys its ``model`` section accepts (docs/config.md documents each)
+    model_keys: tuple[str, ...]
+    #: the keys its ``simulation`` section accepts (docs/config.md documents each)
+    simulation_keys: tuple[str, ...]
 
     def parse_model(self, section: Mapping[str, Any], base_dir: Path | None,
                     where: str) -> tuple[LinearModel, dict]: ...
@@ -61,6 +66,7 @@ VEHICLES: dict[str, Vehicle] = {
     "flying_platform": flying_platform.VEHICLE,
     "linear": linear.VEHICLE,
     "point_mass": point_mass.VEHICLE,
+    "px4_quadrotor": px4_quadrotor.VEHICLE,
 }
 NAMES = tuple(VEHICLES)
 
@@ -68,6 +74,8 @@ NAMES = tuple(VEHICLES)
 def get(kind: Any, where: str = "model.kind") -> Vehicle:
     """The vehicle named ``kind``; a ConfigError naming ``where`` and listing :data:`VEHICLES` otherwise."""
     if not isinstance(kind, str) or kind not in VEHICLES:
+        if isinstance(kind, str):
+            raise ConfigError(unknown_name(where, kind, tuple(VEHICLES), what="vehicle kind"))
         raise ConfigError(f"{where}: expected one of {', '.join(repr(n) for n in VEHICLES)}, got {kind!r}")
     return VEHICLES[kind]
 
