@@ -5,7 +5,9 @@ records the state estimates, then times, on exactly those states and steps in th
 (the same warm starts):
 
 - the C step: ``lmpc_step`` in a compiled harness (``clock_gettime`` around each call, no
-  Python in the loop; the library built with the strict flags ``-std=c99 -Wall -Wextra -Werror -O2``);
+  Python in the loop; the library built with the strict flags ``-std=c99 -Wall -Wextra -Werror -O2``,
+  and again with ``-march=native`` added); and the feedback part alone, ``lmpc_step`` after
+  ``lmpc_prepare`` (the state-independent work done before the state arrives: the latency);
 - the Python step: ``Tracker.step`` (stage data, the numba kernel, the warm start), timed with
   ``perf_counter_ns``.
 
@@ -52,12 +54,16 @@ int main(int argc, char **argv)
         for (i = 0; i < LMPC_N; ++i) { double v; if (scanf("%lf", &v) != 1) return 2; xs[n][i] = (lmpc_real)v; }
         ++n;
     }
+    int prep = argc > 2;
     lmpc_init();
     for (r = 0; r < reps; ++r) {
         lmpc_reset();
         for (i = 0; i < n; ++i) {
-            double t0 = now(); lmpc_step(ks[i], xs[i], u, &info); double t1 = now();
-            printf("%.0f %d\n", t1 - t0, info.iterations);
+            double t0 = now(), t1;
+            if (prep) lmpc_prepare(ks[i]);
+            t1 = now();
+            lmpc_step(ks[i], xs[i], u, &info);
+            printf("%.0f %d %.0f\n", now() - t0, info.iterations, now() - t1);
         }
     }
     return 0;
@@ -65,15 +71,18 @@ int main(int argc, char **argv)
 """
 
 
-def c_times(lib_dir: Path, ks, X, repeat: int, extra: list[str] = ()) -> tuple[np.ndarray, np.ndarray]:
+def c_times(lib_dir: Path, ks, X, repeat: int, extra: list[str] = (), prepare: bool = False):
     src = lib_dir / "bench_main.c"
     src.write_text("#define _POSIX_C_SOURCE 199309L\n#include <stdlib.h>\n" + HARNESS)
     cc = codegen.compiler()
     subprocess.run([cc, *codegen.STRICT, *extra, "-o", "bench", "bench_main.c", "lmpc.c", "lmpc_data.c", "-lm"],
                    cwd=lib_dir, check=True)
     inp = "".join(f"{k} " + " ".join(repr(float(v)) for v in x) + "\n" for k, x in zip(ks, X))
-    p = subprocess.run([str(lib_dir / "bench"), str(repeat)], input=inp, capture_output=True, text=True, check=True)
+    args = [str(lib_dir / "bench"), str(repeat)] + (["prepare"] if prepare else [])
+    p = subprocess.run(args, input=inp, capture_output=True, text=True, check=True)
     a = np.array([ln.split() for ln in p.stdout.splitlines()], dtype=float)
+    if prepare:
+        return a[:, 2] * 1e-9, a[:, 1]   # lmpc_step after lmpc_prepare: the state-to-input latency
     return a[:, 0] * 1e-9, a[:, 1]
 
 
@@ -110,13 +119,15 @@ def main(argv=None) -> int:
         guard = canary(CANARY_S) if a.canary else contextlib.nullcontext({})
         with guard as can:
             tc, itc = c_times(Path(tmp), ks, X, a.repeat)
-            tn, _ = c_times(Path(tmp), ks, X, a.repeat, ["-O3", "-march=native"])
+            tf, _ = c_times(Path(tmp), ks, X, a.repeat, prepare=True)
+            tn, _ = c_times(Path(tmp), ks, X, a.repeat, ["-O2", "-march=native"])
             tp, itp = py_times(tr, ks, X, a.repeat)
     q = lambda v: (1e6 * np.median(v), 1e6 * np.percentile(v, 99))  # noqa: E731
     best = lambda v: 1e6 * np.median(v.reshape(a.repeat, -1).min(axis=0))  # noqa: E731
     print(f"{a.config}: {fl.t.size} steps x {a.repeat}, n={plan.model.n} m={plan.model.m} s={tr.s} "
           f"({rep['tables']} tables, {rep['const_bytes_total']} B const)")
-    for name, t, it in (("C step (-O2)", tc, itc), ("C step (-O3 -march=native)", tn, itc),
+    for name, t, it in (("C step (-O2)", tc, itc), ("C feedback after prepare", tf, itc),
+                        ("C step (-O2 -march=native)", tn, itc),
                         ("Python step (" + tr.solver.backend + ")", tp, itp)):
         print(f"{name:28s} median {q(t)[0]:7.2f} us  p99 {q(t)[1]:7.2f} us  max {1e6 * t.max():8.1f} us  "
               f"per-step best of {a.repeat}: median {best(t):6.2f} us  iterations p99 {np.percentile(it, 99):.0f}")

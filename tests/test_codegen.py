@@ -157,6 +157,20 @@ def test_closed_loop_flight_with_the_c_controller(fp):
         assert b[key] == pytest.approx(a[key], rel=1e-9)
 
 
+def test_prepare_then_step_is_the_same_step(fp):
+    ctl = codegen.CController(fp.dir, fp.plan, fp.cfg)
+    ctl.reset()
+    plain = [ctl.step(k, x).u0 for k, x in enumerate(fp.flight.x)]
+    ctl.reset()
+    for k, x in enumerate(fp.flight.x):
+        ctl.prepare(k)
+        if k == 3:
+            ctl.prepare(k + 1)  # a stale preparation is redone by lmpc_step
+        np.testing.assert_array_equal(ctl.step(k, x).u0, plain[k])
+    with pytest.raises(ConfigError):
+        ctl.prepare(fp.plan.t.size)
+
+
 def test_user_model_agrees(user):
     assert saturated(user) > 0
     du = agree_on_states(user, codegen.CController(user.dir, user.plan, user.cfg))

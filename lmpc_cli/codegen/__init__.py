@@ -111,6 +111,8 @@ class CController:
         self._lib.lmpc_step.restype = ctypes.c_int
         self._lib.lmpc_reference.argtypes = [ctypes.c_int, arr_n, arr_m]
         self._lib.lmpc_reference.restype = ctypes.c_int
+        self._lib.lmpc_prepare.argtypes = [ctypes.c_int]
+        self._lib.lmpc_prepare.restype = ctypes.c_int
         self._lib.lmpc_init()
         self._npd = npd
         xr = np.empty((self.K, self.n))
@@ -139,6 +141,11 @@ class CController:
             raise RunTimeFailure(f"c controller: lmpc_step({k}) refused its input (status 3)")
         return CResult(STATUS[code], self._uv.astype(float), self._rawv.astype(float),
                        int(self._info.iterations), float(self._info.residual))
+
+    def prepare(self, k: int) -> None:
+        """``lmpc_prepare(k)``: the state-independent part of step k, ahead of :meth:`step`."""
+        if self._lib.lmpc_prepare(int(k)) != 0:
+            raise ConfigError(f"c controller: step {k} outside the plan's 0..{self.K - 1}")
 
     def reset(self) -> None:
         """Forget the warm start (``lmpc_reset``)."""

@@ -41,11 +41,15 @@ SOLVER_C = r"""/* lmpc.c: the parametrized MPC (28)/(41) with the GFDG solver an
 #if LMPC_COMPACT
 static void interval_of(int k, int *jj, int *d);
 #endif
+static void stage(int k);
 enum { C_OPTIMAL = 0, C_MAXIT = 1, C_DEPENDENT = 2, C_NONFINITE = 3, C_INFEASIBLE = 4 };
 
 /* the controller's state: the warm start (the dual y of the last solve) */
 static lmpc_real s_y[NY];
 static int s_warm = 0;
+/* the prepared part of step s_prep (lmpc_prepare): the stage data st_*, L^{-1}_{:,x} b_dyn, A_w^T y_warm */
+static int s_prep = -1;
+static lmpc_real s_cdyn[NY], s_uwarm[NW];
 
 /* work arrays (static: no allocation, no large stack frames) */
 static lmpc_real b[NY], cL[NY], e[NW], u[NW], w[NW], wh[NW], q[NW];
@@ -337,22 +341,14 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
     bnorm = rmax(LR(1.0), bmax);
     tol_g = LMPC_TOL * bnorm;
     tol_w = LR(1e-3) * LMPC_TOL;
-#if LMPC_COMPACT
-    {   /* c = L^{-1} b = L^{-1}_{:,x} (I_n kron S_d) r_j + L^{-1}_{:,0} b_0 (b_dyn = (I_n kron S_d) r_j) */
-        int jj, d;
-        interval_of(step, &jj, &d);
-        mvT(lmpc_lam_d + (long)d * NN * LMPC_SP * NY, NN * LMPC_SP, NY, lmpc_r + (long)jj * NN * LMPC_SP, cL);
-        mvT(lmpc_Linv + (long)NX * NY, NN, NY, st_b0, c2);
-        for (i = 0; i < NY; ++i) cL[i] += c2[i];
-    }
-#else
+    /* c = L^{-1} b = (L^{-1}_{:,x} b_dyn: prepared) + L^{-1}_{:,0} b_0 */
     (void)step;
-    mvT(lmpc_Linv, NY, NY, b, cL);        /* c = L^{-1} b */
-#endif
+    for (i = 0; i < NY; ++i) cL[i] = s_cdyn[i];
+    mvT_acc(lmpc_Linv + (long)NX * NY, NN, NY, st_b0, cL);
     awT_mul(cL, e);                       /* e = A_w^T c */
     for (i = 0; i < NW; ++i) { inW[i] = 0; side[i] = LR(0.0); val[i] = LR(0.0); q[i] = LR(0.0); }
     if (use_warm) {
-        awT_mul(s_y, u);                  /* u = A_w^T y_warm */
+        for (i = 0; i < NW; ++i) u[i] = s_uwarm[i];   /* u = A_w^T y_warm (prepared) */
         for (i = 0; i < NW; ++i) {
             const lmpc_real whi = -u[i] / lmpc_hw[i];
             if (whi >= st_ub[i]) { W[k++] = i; side[i] = LR(1.0); val[i] = st_ub[i]; }
@@ -661,12 +657,31 @@ static void stage(int k)
 
 void lmpc_init(void) { lmpc_reset(); }
 
-void lmpc_reset(void) { s_warm = 0; }
+void lmpc_reset(void) { s_warm = 0; s_prep = -1; }
+
+int lmpc_prepare(int k)
+{
+    if (k < 0 || k >= LMPC_K) return LMPC_BAD_INPUT;
+    stage(k);
+#if LMPC_COMPACT
+    {   /* b_dyn = (I_n kron S_d) r_j: L^{-1}_{:,x} b_dyn = (L^{-1}_{:,x} (I_n kron S_d)) r_j */
+        int jj, d;
+        interval_of(k, &jj, &d);
+        mvT(lmpc_lam_d + (long)d * NN * LMPC_SP * NY, NN * LMPC_SP, NY, lmpc_r + (long)jj * NN * LMPC_SP, s_cdyn);
+    }
+#else
+    mvT(lmpc_Linv, NX, NY, st_bdyn, s_cdyn);
+#endif
+    if (s_warm) awT_mul(s_y, s_uwarm);
+    s_prep = k;
+    return LMPC_OPTIMAL;
+}
 
 int lmpc_reference(int k, lmpc_real x_ref[LMPC_N], lmpc_real u_ref[LMPC_M])
 {
     int i;
     if (k < 0 || k >= LMPC_K || !x_ref || !u_ref) return LMPC_BAD_INPUT;
+    s_prep = -1;   /* the stage data are overwritten */
     reference(k);
     for (i = 0; i < NN; ++i) x_ref[i] = st_b0[i];
     for (i = 0; i < MM; ++i) u_ref[i] = st_ur0[i];
@@ -681,7 +696,8 @@ int lmpc_step(int k, const lmpc_real x[LMPC_N], lmpc_real u_out[LMPC_M], lmpc_in
     if (k < 0 || k >= LMPC_K || !x || !u_out) return LMPC_BAD_INPUT;
     for (i = 0; i < NN; ++i)
         if (!isfinite(x[i])) return LMPC_BAD_INPUT;
-    stage(k);
+    if (s_prep != k) lmpc_prepare(k);
+    s_prep = -1;
     for (i = 0; i < NN; ++i) st_b0[i] = x[i] - st_b0[i];   /* b_0 = x_0 - x_ref(t_k) */
     code = solve(k, s_warm, u0, uraw, &it, &res);
     if (code == C_NONFINITE) return LMPC_BAD_INPUT;
