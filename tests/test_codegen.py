@@ -24,6 +24,7 @@ from lmpc_cli.flight import FlyOptions
 from lmpc_cli.fly import fly
 from lmpc_cli.generate import generate
 from lmpc_cli.metrics import tracking_errors
+from lmpc_cli.solvers.gfdg import GFDGSolver
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -175,6 +176,21 @@ def test_user_model_agrees(user):
     assert saturated(user) > 0
     du = agree_on_states(user, codegen.CController(user.dir, user.plan, user.cfg))
     assert du.max() <= 1e-9
+
+
+def test_gfdg_phase_agrees(user, tmp_path):
+    """With an active-set budget of one bound the GFDG phase (momentum, restart) does the rest."""
+    tr = codegen.make_tracker(user.plan, user.cfg)
+    tr.solver = GFDGSolver(tr.qp, tol=user.cfg.controller.tol, max_iter=user.cfg.controller.max_iter,
+                           max_active_set=1)
+    codegen.generate(user.plan, user.cfg, tmp_path, tracker=tr)
+    fl = fly(user.plan, "py", user.cfg, user.opts, controller=tr)
+    assert fl.iterations.max() > 20  # the GFDG phase ran
+    ctl = codegen.CController(tmp_path)
+    for k, x in enumerate(fl.x):
+        r = ctl.step(k, x)
+        assert np.max(np.abs(r.u0 - fl.u[k]) / user.range) <= 1e-9
+        assert r.iterations == fl.iterations[k]
 
 
 def test_float_precision(fp, tmp_path):
