@@ -215,6 +215,23 @@ def test_forced_non_convergence_status_codes(tmp_path):
     assert [int(r[0]) == 0 for r in out] == list(case.flight.converged)
 
 
+def test_infeasible_status(user):
+    """10 m off the reference the box cannot bring the state back within the basis' decay:
+    the active-set phase certifies that (28) has no solution, in C as in Python."""
+    ctl = codegen.CController(user.dir, user.plan, user.cfg)
+    tr = codegen.make_tracker(user.plan, user.cfg)
+    x = tr.x_ref[0].copy()
+    x[0] += 10.0
+    x[4] -= 10.0
+    for k in range(3):
+        r, rc = tr.step(k, x), ctl.step(k, x)
+        assert r.status == rc.status == "infeasible"
+        assert rc.iterations == r.iterations
+        assert np.max(np.abs(rc.u0 - r.u0) / user.range) <= 1e-9
+    out = run_example(build_example(user.dir), "0 " + " ".join(repr(float(v)) for v in x) + "\n")
+    assert int(out[0][0]) == 2
+
+
 # ----------------------------------------------------------------------------- compilation
 
 

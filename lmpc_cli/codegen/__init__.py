@@ -107,12 +107,16 @@ class CController:
         self._info = Info()
         arr_n, arr_m = self.real * self.n, self.real * self.m
         self._x, self._u, self._xr, self._ur = arr_n(), arr_m(), arr_n(), arr_m()
-        self._lib.lmpc_step.argtypes = [ctypes.c_int, arr_n, arr_m, ctypes.POINTER(Info)]
-        self._lib.lmpc_step.restype = ctypes.c_int
-        self._lib.lmpc_reference.argtypes = [ctypes.c_int, arr_n, arr_m]
-        self._lib.lmpc_reference.restype = ctypes.c_int
-        self._lib.lmpc_prepare.argtypes = [ctypes.c_int]
-        self._lib.lmpc_prepare.restype = ctypes.c_int
+        try:
+            self._lib.lmpc_step.argtypes = [ctypes.c_int, arr_n, arr_m, ctypes.POINTER(Info)]
+            self._lib.lmpc_step.restype = ctypes.c_int
+            self._lib.lmpc_reference.argtypes = [ctypes.c_int, arr_n, arr_m]
+            self._lib.lmpc_reference.restype = ctypes.c_int
+            self._lib.lmpc_prepare.argtypes = [ctypes.c_int]
+            self._lib.lmpc_prepare.restype = ctypes.c_int
+        except AttributeError as exc:
+            raise ConfigError(f"--controller c:{d}: liblmpc.so lacks a function of this lmpc ({exc}); "
+                              "run lmpc codegen again") from None
         self._lib.lmpc_init()
         self._npd = npd
         xr = np.empty((self.K, self.n))
