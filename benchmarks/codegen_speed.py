@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -98,12 +99,35 @@ def py_times(tracker, ks, X, repeat: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(t) * 1e-9, np.array(it)
 
 
+def footprint(lib_dir: Path, rep: dict) -> None:
+    """Bytes of constant data, static RAM and stack of the generated library (and for a
+    Cortex-M4 when arm-none-eabi-gcc is installed)."""
+    big = sorted(rep["const_bytes"].items(), key=lambda kv: -kv[1])[:5]
+    print(f"footprint ({rep['precision']}, {rep['tables']} tables): constant data {rep['const_bytes_total']} B "
+          f"(largest: {', '.join(f'{k} {v}' for k, v in big)}); plan tables compact "
+          f"{rep['plan_bytes']['compact']} B / full {rep['plan_bytes']['full']} B")
+    targets = [("x86-64 gcc -O2", None, [], "size")]
+    if shutil.which("arm-none-eabi-gcc"):
+        targets.append(("Cortex-M4 arm-none-eabi-gcc -O2", "arm-none-eabi-gcc",
+                        ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"], "arm-none-eabi-size"))
+    if shutil.which("aarch64-linux-gnu-gcc"):
+        targets.append(("Cortex-A aarch64-linux-gnu-gcc -O2", "aarch64-linux-gnu-gcc", ["-mcpu=cortex-a53"],
+                        "aarch64-linux-gnu-size"))
+    for name, cc, flags, size_tool in targets:
+        sz = codegen.object_sizes(lib_dir, cc=cc, cflags=flags, size_tool=size_tool)
+        su = codegen.stack_usage(lib_dir, cc=cc, cflags=flags)
+        print(f"  {name}: lmpc.o text {sz['lmpc.o']['text']} B bss {sz['lmpc.o']['bss']} B, lmpc_data.o "
+              f"{sz['lmpc_data.o']['text'] + sz['lmpc_data.o']['data']} B; stack lmpc_step "
+              f"{su['functions'].get('lmpc_step')} B, deepest chain {su['deepest_chain_bytes']} B")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("config", nargs="?", default="configs/circle.yaml")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--canary", action="store_true", help="run a 100 Hz canary beside (lateness figures)")
     ap.add_argument("--scale", type=float, default=None, help="simulation.disturbance_scale override")
+    ap.add_argument("--precision", choices=("double", "float"), default="double")
     a = ap.parse_args(argv)
     if a.scale is not None:
         variant = Path(tempfile.mkdtemp(prefix="lmpc-speed-")) / "config.yaml"
@@ -115,7 +139,8 @@ def main(argv=None) -> int:
     fl = fly(plan, "bench", cfg, FlyOptions(plant="sim", controller="pmpc", seed=1, trial=1), controller=tr)
     ks, X = np.arange(fl.t.size), fl.x
     with tempfile.TemporaryDirectory() as tmp:
-        rep = codegen.generate(plan, cfg, tmp, tracker=tr)
+        rep = codegen.generate(plan, cfg, tmp, tracker=tr, precision=a.precision)
+        footprint(Path(tmp), rep)
         guard = canary(CANARY_S) if a.canary else contextlib.nullcontext({})
         with guard as can:
             tc, itc = c_times(Path(tmp), ks, X, a.repeat)

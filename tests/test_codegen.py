@@ -275,12 +275,19 @@ def test_footprint(fp):
     assert sizes["lmpc.o"]["bss"] >= fp.report["ram_bytes_static"] * 0.9
 
 
-@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
-def test_cortex_m4_cross_compile(fp, tmp_path):
-    codegen.generate(fp.plan, fp.cfg, tmp_path, precision="float", tracker=fp.tracker)
-    flags = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"]
-    sizes = codegen.object_sizes(tmp_path, cc="arm-none-eabi-gcc", cflags=flags, size_tool="arm-none-eabi-size")
+CROSS = [("arm-none-eabi-gcc", ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"], "float"),
+         ("aarch64-linux-gnu-gcc", ["-mcpu=cortex-a53"], "double")]
+
+
+@pytest.mark.parametrize("cc,flags,precision", CROSS, ids=["cortex-m4", "cortex-a53"])
+def test_cross_compile(fp, tmp_path, cc, flags, precision):
+    if shutil.which(cc) is None:
+        pytest.skip(f"no {cc}")
+    codegen.generate(fp.plan, fp.cfg, tmp_path, precision=precision, tracker=fp.tracker)
+    size_tool = cc[:-3] + "size"
+    sizes = codegen.object_sizes(tmp_path, cc=cc, cflags=flags, size_tool=size_tool)
     assert sizes["lmpc.o"]["text"] > 0 and sizes["lmpc_data.o"]["text"] > 0
+    assert codegen.stack_usage(tmp_path, cc=cc, cflags=flags)["deepest_chain_bytes"] < 4096
 
 
 # ----------------------------------------------------------------------------- bad input
