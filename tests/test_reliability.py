@@ -354,7 +354,7 @@ def test_an_implausible_state_aborts_the_in_process_flight(small, name, value):
 @pytest.mark.parametrize("name,value", [("vy", 1e10), ("yaw", 1e300), ("roll", 1.7e308)])
 def test_an_implausible_state_aborts_the_udp_flight(small, name, value):
     from lmpc_cli import realtime
-    from tests.test_link import _ScriptedVehicle
+    from tests.test_link import _ScriptedVehicle, _fly_scripted
 
     _, _, cfg, _, plan = small
     i = plan.model.state_names.index(name)
@@ -366,8 +366,8 @@ def test_an_implausible_state_aborts_the_udp_flight(small, name, value):
                 msg.values[i] = value
             return msg
 
-    v = Poisoned(plan)
-    fl = realtime.fly_udp(plan, "0" * 64, cfg, FlyOptions(seed=1), "udp://127.0.0.1:9", vehicle=v)
+    v = Poisoned(plan)  # on the controller's simulated clock: no host stall can skip a step
+    fl = _fly_scripted(plan, cfg, v, FlyOptions(seed=1))
     assert fl.status == "aborted" and repr(name) in fl.status_reason, fl.status_reason
     # aborted at the first poisoned state (poll 10): no command computed from it
     assert fl.t.size == v.commands == v.polls and 9 <= fl.t.size <= 10 and v.disarms == realtime.DISARM_REPEAT
