@@ -82,6 +82,7 @@ static void mvT_acc(const lmpc_real *restrict AT, int rows, int cols, const lmpc
     for (; i + 3 < rows; i += 4) {
         const lmpc_real x0 = x[i], x1 = x[i + 1], x2 = x[i + 2], x3 = x[i + 3];
         const lmpc_real *restrict a0 = AT + (long)i * cols;
+        if (x0 == LR(0.0) && x1 == LR(0.0) && x2 == LR(0.0) && x3 == LR(0.0)) continue;
         const lmpc_real *restrict a1 = a0 + cols;
         const lmpc_real *restrict a2 = a1 + cols;
         const lmpc_real *restrict a3 = a2 + cols;

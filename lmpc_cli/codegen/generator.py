@@ -93,6 +93,8 @@ class _Writer:
         if not np.isfinite(v):
             raise ConfigError(f"codegen: a non-finite constant ({v}) in the controller's data")
         if self.real == "float":
+            if abs(v) < 1e-30:  # no subnormal constants (slow on most FPUs; zero to float precision)
+                v = 0.0
             s = repr(float(np.float32(v)))
             return s + ("f" if ("e" in s or "." in s) else ".0f")
         s = repr(float(v))
@@ -269,7 +271,11 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
     # --- the plan
     if form == "compact":
         A_x, B_u, G_v = dynamics_matrices(qp.model, sp, plan.lam)   # (10), (31) in the plan's basis
-        r = -(plan.eta_x @ A_x.T + plan.eta_u @ B_u.T) - plan.eta_v @ G_v.T
+        terms = (plan.eta_x @ A_x.T, plan.eta_u @ B_u.T, plan.eta_v @ G_v.T)
+        r = -(terms[0] + terms[1]) - terms[2]
+        if precision == "float":  # zero what float cannot tell from zero (the difference of the terms)
+            scale = np.max(np.stack([np.abs(t).max(axis=1) for t in terms]), axis=0)
+            r = np.where(np.abs(r) <= np.finfo(np.float32).eps * scale[:, None], 0.0, r)
         t0 = basis.tau0(s, plan.lam)
         wr.array("lmpc_eta_x", plan.eta_x)
         wr.array("lmpc_eta_u", plan.eta_u)
