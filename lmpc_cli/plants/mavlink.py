@@ -1,0 +1,502 @@
+r"""The MAVLink 2 wire side of a PX4 vehicle under offboard attitude control (pymavlink).
+
+**Frames, in this one place.** The package's frames (:mod:`lmpc_cli.frames`) are a world
+frame with z up and a body frame x forward, y left, z up (FLU), with ZYX Euler angles. PX4
+uses a local NED world frame and an FRD body frame. This module takes the package's world
+axes as (North, West, Up): both conversions are the half turn about x,
+:math:`P = \mathrm{diag}(1, -1, -1)`:
+
+.. math::
+
+    p_{NED} = P p, \qquad v_{NED} = P v, \qquad R_{NED \leftarrow FRD} = P R P,
+
+so in Euler angles :math:`(\phi, \theta, \psi)_{FRD/NED} = (\phi, -\theta, -\psi)` (exact:
+:math:`P R_z(\psi) P = R_z(-\psi)`, :math:`P R_y(\theta) P = R_y(-\theta)`,
+:math:`P R_x(\phi) P = R_x(\phi)`), and body rates :math:`\omega_{FRD} = P\omega_{FLU}`. A
+motion-capture system (or PX4's EKF2 fed by it through ``ODOMETRY``) must therefore give
+x = North (the mocap's x axis), y = East as seen by PX4; the package sees y = West.
+
+**State** from ``ODOMETRY`` (frame_id ``MAV_FRAME_LOCAL_NED``; velocity in
+``MAV_FRAME_LOCAL_NED`` or, as PX4 sends it, in ``MAV_FRAME_BODY_FRD``), or from
+``LOCAL_POSITION_NED`` + ``ATTITUDE_QUATERNION`` (a state is complete when both arrived).
+
+**Commands** as ``SET_ATTITUDE_TARGET``: the quaternion of (roll_cmd, pitch_cmd, yaw_sp)
+in NED/FRD (yaw_sp: the integral of the yaw-rate input, kept by :class:`MavlinkVehicle`),
+``body_yaw_rate`` the yaw-rate input (feed-forward), roll and pitch rates ignored
+(``type_mask`` = :data:`TYPE_MASK`) and the collective thrust normalized to [0, 1]:
+``T_norm = hover_thrust * (g + T) / g`` (:func:`thrust_to_normalized`; PX4's
+``MPC_THR_HOVER``).
+
+**Modes**: PX4's ``custom_mode`` (main mode in bits 16-23, sub mode in bits 24-31):
+offboard (6), auto-loiter (4, 3) = hold, auto-land (4, 6); set with ``COMMAND_LONG``
+``MAV_CMD_DO_SET_MODE``, armed with ``MAV_CMD_COMPONENT_ARM_DISARM``; answered by
+``COMMAND_ACK``.
+
+Everything received is validated: bytes that are not a MAVLink message (``garbage``), a
+message from another address (``foreign_address``) or another system/component
+(``foreign_system``), a message of a type not used here (``ignored``), a state older than
+the newest (``out_of_order``); each is counted and never acted on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import select
+import socket
+import time
+from collections import Counter
+from urllib.parse import parse_qs, urlsplit
+
+import numpy as np
+
+from .. import frames
+from ..errors import ConfigError
+
+G = frames.GRAVITY
+P = np.diag([1.0, -1.0, -1.0])
+
+# MAVLink constants used here (common.xml; checked against pymavlink in tests/test_mavlink.py)
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_FRD = 12
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_DENIED = 0, 1, 2
+MAV_TYPE_QUADROTOR, MAV_TYPE_ONBOARD_CONTROLLER = 2, 18
+MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 12, 8
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
+MAV_ESTIMATOR_TYPE_MOCAP = 6
+#: SET_ATTITUDE_TARGET: ignore the body roll and pitch rates (bits 0, 1); attitude, yaw rate
+#: (feed-forward) and thrust are used
+TYPE_MASK = 0b011
+
+# PX4 modes (px4_custom_mode.h)
+PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL = 4, 6, 3
+PX4_SUB_AUTO_LOITER, PX4_SUB_AUTO_LAND = 3, 6
+SAFE_MODES = {"hold": (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER), "land": (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND)}
+
+#: our identity on the link (an onboard computer) and the vehicle's (autopilot 1 of system 1)
+OWN_SYSTEM, OWN_COMPONENT = 245, 191
+VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    if main == PX4_MAIN_OFFBOARD:
+        return "offboard"
+    if main == PX4_MAIN_AUTO:
+        return {PX4_SUB_AUTO_LOITER: "hold", PX4_SUB_AUTO_LAND: "land"}.get(sub, f"auto.{sub}")
+    if main == PX4_MAIN_POSCTL:
+        return "position"
+    return f"mode.{main}.{sub}"
+
+
+OFFBOARD_MODE = px4_custom_mode(PX4_MAIN_OFFBOARD)
+
+
+# ----------------------------------------------------------------------------- frames
+
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def quaternion_to_euler(q) -> tuple[float, float, float]:
+    """ZYX Euler angles (roll, pitch, yaw) of the unit quaternion (w, x, y, z) (normalized here)."""
+    w, x, y, z = np.asarray(q, dtype=float) / max(np.linalg.norm(q), 1e-300)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def quaternion_to_matrix(q) -> np.ndarray:
+    w, x, y, z = np.asarray(q, dtype=float) / max(np.linalg.norm(q), 1e-300)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def vector_to_ned(v) -> np.ndarray:
+    """A world vector (position, velocity; package frame) in NED; also FLU -> FRD body vectors."""
+    return P @ np.asarray(v, dtype=float)
+
+
+vector_from_ned = vector_to_ned  # P is its own inverse
+
+
+def attitude_to_ned(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """The quaternion (w, x, y, z) NED <- FRD of the package's attitude (roll, pitch, yaw)."""
+    return euler_to_quaternion(roll, -pitch, -yaw)
+
+
+def attitude_from_ned(q) -> tuple[float, float, float]:
+    """The package's (roll, pitch, yaw) of a quaternion (w, x, y, z) NED <- FRD."""
+    r, p, y = quaternion_to_euler(q)
+    return r, -p, -y
+
+
+def unwrap(angle: float, near: float) -> float:
+    """``angle`` + 2 pi k closest to ``near`` (yaw continuity across +-pi)."""
+    return angle + 2 * math.pi * round((near - angle) / (2 * math.pi))
+
+
+def thrust_to_normalized(thrust_dev: float, hover_thrust: float) -> float:
+    """PX4's normalized collective thrust [0, 1] of a thrust deviation from hover, m/s^2."""
+    return min(1.0, max(0.0, hover_thrust * (G + thrust_dev) / G))
+
+
+def thrust_from_normalized(t_norm: float, hover_thrust: float) -> float:
+    """The thrust deviation from hover, m/s^2, of PX4's normalized thrust."""
+    return G * float(t_norm) / hover_thrust - G
+
+
+def state_to_ned(x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(position NED, velocity NED, quaternion NED<-FRD) of a package state (9,)
+    (x, y, z, vx, vy, vz, roll, pitch, yaw)."""
+    x = np.asarray(x, dtype=float)
+    return vector_to_ned(x[0:3]), vector_to_ned(x[3:6]), attitude_to_ned(x[6], x[7], x[8])
+
+
+def state_from_ned(p_ned, v_ned, q, yaw_near: float = 0.0, velocity_frame: int = MAV_FRAME_LOCAL_NED) -> np.ndarray:
+    """The package state (9,) of a NED position, a velocity (in ``velocity_frame``: local NED
+    or body FRD) and a quaternion NED<-FRD; yaw unwrapped next to ``yaw_near``."""
+    v = np.asarray(v_ned, dtype=float)
+    if velocity_frame == MAV_FRAME_BODY_FRD:
+        v = quaternion_to_matrix(q) @ v
+    roll, pitch, yaw = attitude_from_ned(q)
+    return np.concatenate([vector_from_ned(p_ned), vector_from_ned(v), [roll, pitch, unwrap(yaw, yaw_near)]])
+
+
+# ----------------------------------------------------------------------------- the codec
+
+_MAV = None
+
+
+def mavlink2():
+    """pymavlink's MAVLink 2 common dialect (imported on first use: pymavlink is optional)."""
+    global _MAV
+    if _MAV is None:
+        try:
+            from pymavlink.dialects.v20 import common
+        except ImportError:
+            raise ConfigError("the MAVLink plant needs pymavlink: pip install pymavlink") from None
+        _MAV = common
+    return _MAV
+
+
+class Codec:
+    """Encoder and per-datagram decoder of one MAVLink 2 endpoint (system, component)."""
+
+    def __init__(self, system: int, component: int):
+        m = mavlink2()
+        self.mav = m.MAVLink(None, srcSystem=system, srcComponent=component)
+        self.mav.robust_parsing = True
+        self.t0 = time.monotonic()
+
+    def pack(self, msg) -> bytes:
+        return bytes(msg.pack(self.mav))
+
+    def boot_ms(self) -> int:
+        return int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
+
+    def decode(self, data: bytes) -> tuple[list, int]:
+        """The valid messages of one datagram, and the number of bad chunks in it."""
+        mav = self.mav
+        mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, 8  # a datagram stands alone
+        good, bad = [], 0
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            return [], 1
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                bad += 1
+            else:
+                good.append(msg)
+        if mav.buf_len() > 0:  # a truncated message at the end
+            bad += 1
+        return good, bad
+
+    # -- vehicle -> controller
+    def heartbeat(self, custom_mode: int, armed: bool, vehicle: bool = True, status: int | None = None) -> bytes:
+        m = mavlink2()
+        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        if vehicle:
+            st = status if status is not None else (MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY)
+            return self.pack(m.MAVLink_heartbeat_message(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base,
+                                                         custom_mode, st, 3))
+        return self.pack(m.MAVLink_heartbeat_message(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0,
+                                                     MAV_STATE_ACTIVE, 3))
+
+    def odometry(self, x, time_usec: int, body_velocity: bool = True) -> bytes:
+        """ODOMETRY of a package state (9,), velocity in FRD body (as PX4 sends) or local NED."""
+        m = mavlink2()
+        p, v, q = state_to_ned(x)
+        frame = MAV_FRAME_BODY_FRD if body_velocity else MAV_FRAME_LOCAL_NED
+        if body_velocity:
+            v = quaternion_to_matrix(q).T @ v
+        nan21 = [math.nan] * 21
+        return self.pack(m.MAVLink_odometry_message(
+            int(time_usec), MAV_FRAME_LOCAL_NED, frame, float(p[0]), float(p[1]), float(p[2]),
+            [float(c) for c in q], float(v[0]), float(v[1]), float(v[2]), math.nan, math.nan, math.nan,
+            nan21, nan21, 0, MAV_ESTIMATOR_TYPE_MOCAP, 100))
+
+    def command_ack(self, command: int, result: int, target_system: int, target_component: int) -> bytes:
+        m = mavlink2()
+        return self.pack(m.MAVLink_command_ack_message(command, result, 0, 0, target_system, target_component))
+
+    # -- controller -> vehicle
+    def attitude_target(self, roll: float, pitch: float, yaw_sp: float, yaw_rate: float, thrust_norm: float,
+                        target_system: int, target_component: int) -> bytes:
+        """SET_ATTITUDE_TARGET of a package attitude setpoint (rad), the yaw rate (rad/s, about
+        the package's z up) and the normalized thrust."""
+        m = mavlink2()
+        q = attitude_to_ned(roll, pitch, yaw_sp)
+        return self.pack(m.MAVLink_set_attitude_target_message(
+            self.boot_ms(), target_system, target_component, TYPE_MASK, [float(c) for c in q], 0.0, 0.0,
+            float(-yaw_rate), float(thrust_norm)))
+
+    def command_long(self, command: int, params, target_system: int, target_component: int,
+                     confirmation: int = 0) -> bytes:
+        m = mavlink2()
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        return self.pack(m.MAVLink_command_long_message(target_system, target_component, command, confirmation, *p))
+
+
+def attitude_setpoint_from(msg) -> tuple[float, float, float, float, float]:
+    """(roll_cmd, pitch_cmd, yaw_sp, yaw_rate, thrust_norm) of a SET_ATTITUDE_TARGET, package frames."""
+    roll, pitch, yaw = attitude_from_ned(msg.q)
+    return roll, pitch, yaw, -float(msg.body_yaw_rate), float(msg.thrust)
+
+
+# ----------------------------------------------------------------------------- the controller's link
+
+def parse_url(url: str) -> tuple[str, int, int, int]:
+    """``mavlink://HOST:PORT[?sysid=S&compid=C]`` -> (host, port, sysid, compid); an empty HOST
+    (``mavlink://:14540``) listens on PORT for the vehicle instead. ConfigError otherwise."""
+    try:
+        parts = urlsplit(str(url))
+        port = parts.port
+        query = parse_qs(parts.query, strict_parsing=False)
+    except ValueError as exc:
+        raise ConfigError(f"--plant: invalid URL {url!r} ({exc})") from None
+    if parts.scheme != "mavlink" or port is None or parts.path not in ("", "/"):
+        raise ConfigError(f"--plant: expected mavlink://HOST:PORT, got {url!r}")
+    if not 1 <= port <= 65535:
+        raise ConfigError(f"--plant: port must be in 1..65535, got {port}")
+    ids = []
+    for key, default in (("sysid", VEHICLE_SYSTEM), ("compid", VEHICLE_COMPONENT)):
+        try:
+            v = int(query.get(key, [default])[-1])
+        except ValueError:
+            raise ConfigError(f"--plant: {key} must be an integer, got {query[key][-1]!r}") from None
+        if not 1 <= v <= 255:
+            raise ConfigError(f"--plant: {key} must be in 1..255, got {v}")
+        ids.append(v)
+    return parts.hostname or "", port, ids[0], ids[1]
+
+
+@dataclasses.dataclass
+class VehicleState:
+    """The newest state the vehicle reported: ``x`` (9,) package frames, ``stamp`` its clock, s,
+    ``time`` when it was read (our clock, s)."""
+
+    x: np.ndarray
+    stamp: float
+    time: float
+
+
+class MavlinkVehicle:
+    """The controller's end of the MAVLink link to one PX4 vehicle.
+
+    url : ``mavlink://HOST:PORT`` (see :func:`parse_url`); hover_thrust : the model's
+    normalized hover thrust; Ts : the setpoint period, s; clock : the loop's clock.
+    Only messages from the vehicle's address (once known) and system/component are accepted.
+    """
+
+    def __init__(self, url: str, hover_thrust: float, Ts: float, clock=time.perf_counter):
+        host, port, self.target_system, self.target_component = parse_url(url)
+        self.name, self.hover_thrust, self.Ts, self.clock = str(url), float(hover_thrust), float(Ts), clock
+        self.codec = Codec(OWN_SYSTEM, OWN_COMPONENT)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            if host:
+                try:
+                    addr = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+                except socket.gaierror as exc:
+                    raise ConfigError(f"--plant: cannot resolve host {host!r} ({exc.strerror})") from None
+                self.address: tuple[str, int] | None = (addr, port)
+                self.sock.bind(("127.0.0.1" if addr.startswith("127.") else "0.0.0.0", 0))
+            else:
+                self.address = None  # learnt from the vehicle's first heartbeat
+                self.sock.bind(("0.0.0.0", port))
+            self.sock.setblocking(False)
+        except BaseException:
+            self.sock.close()
+            raise
+        self.received: Counter = Counter()
+        self.dropped: Counter = Counter()
+        self.sent: Counter = Counter()
+        self.send_errors = 0
+        self.superseded = 0
+        self.latest: VehicleState | None = None
+        self.latest_time = -math.inf
+        self.heartbeat_time = -math.inf  # when the vehicle's newest heartbeat was read
+        self.custom_mode: int | None = None
+        self.armed: bool | None = None
+        self.system_status: int | None = None
+        self.acks: dict[int, int] = {}   # command -> newest result
+        self.yaw_sp = 0.0
+        self._lpn = None  # LOCAL_POSITION_NED waiting for its ATTITUDE_QUATERNION
+        self._stamp = -math.inf
+
+    # -- sending
+    def _send(self, data: bytes, kind: str) -> None:
+        if self.address is None:
+            self.sent[kind + "_unsent"] += 1
+            return
+        try:
+            self.sock.sendto(data, self.address)
+            self.sent[kind] += 1
+        except OSError:
+            self.send_errors += 1
+
+    def send_heartbeat(self) -> None:
+        self._send(self.codec.heartbeat(0, False, vehicle=False), "heartbeat")
+
+    def send_setpoint(self, u_dev) -> None:
+        """SET_ATTITUDE_TARGET of the input deviation (roll_cmd, pitch_cmd, yaw_rate_cmd, thrust);
+        the yaw setpoint integrates the yaw rate over a period."""
+        u = np.asarray(u_dev, dtype=float)
+        self.yaw_sp += float(u[2]) * self.Ts
+        self._send(self.codec.attitude_target(float(u[0]), float(u[1]), self.yaw_sp, float(u[2]),
+                                              thrust_to_normalized(float(u[3]), self.hover_thrust),
+                                              self.target_system, self.target_component), "setpoint")
+
+    def send_command(self, command: int, *params: float) -> None:
+        self.acks.pop(command, None)
+        self._send(self.codec.command_long(command, params, self.target_system, self.target_component),
+                   f"command_{command}")
+
+    def set_mode(self, main: int, sub: int = 0) -> None:
+        self.send_command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+    def arm(self, armed: bool = True) -> None:
+        self.send_command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if armed else 0.0)
+
+    # -- receiving
+    def handle(self, data: bytes, addr, now: float) -> VehicleState | None:
+        msgs, bad = self.codec.decode(data)
+        if bad:
+            self.dropped["garbage"] += bad
+        addr = (addr[0], addr[1])
+        newest = None
+        for msg in msgs:
+            if self.address is not None and addr != self.address:
+                self.dropped["foreign_address"] += 1
+                continue
+            if (msg.get_srcSystem(), msg.get_srcComponent()) != (self.target_system, self.target_component):
+                self.dropped["foreign_system"] += 1
+                continue
+            kind = msg.get_type()
+            if kind == "HEARTBEAT":
+                if self.address is None:
+                    self.address = addr
+                self.received["heartbeat"] += 1
+                self.custom_mode = int(msg.custom_mode)
+                self.armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+                self.system_status = int(msg.system_status)
+                self.heartbeat_time = now
+            elif self.address is None:
+                self.dropped["no_heartbeat_yet"] += 1
+            elif kind == "COMMAND_ACK":
+                if msg.target_system in (0, OWN_SYSTEM):
+                    self.received["command_ack"] += 1
+                    self.acks[int(msg.command)] = int(msg.result)
+                else:
+                    self.dropped["foreign_system"] += 1
+            elif kind == "ODOMETRY":
+                st = self._state(msg.time_usec * 1e-6, [msg.x, msg.y, msg.z], [msg.vx, msg.vy, msg.vz], msg.q,
+                                 int(msg.child_frame_id), now)
+                if st is not None:
+                    self.received["odometry"] += 1
+                    newest = st
+            elif kind == "LOCAL_POSITION_NED":
+                self._lpn = msg
+                self.received["local_position_ned"] += 1
+            elif kind == "ATTITUDE_QUATERNION":
+                self.received["attitude_quaternion"] += 1
+                lpn, self._lpn = self._lpn, None
+                if lpn is not None:
+                    st = self._state(msg.time_boot_ms * 1e-3, [lpn.x, lpn.y, lpn.z], [lpn.vx, lpn.vy, lpn.vz],
+                                     [msg.q1, msg.q2, msg.q3, msg.q4], MAV_FRAME_LOCAL_NED, now)
+                    newest = st if st is not None else newest
+            else:
+                self.dropped["ignored"] += 1
+        return newest
+
+    def _state(self, stamp, p, v, q, vframe, now) -> VehicleState | None:
+        vals = np.asarray([*p, *v, *q], dtype=float)
+        if not np.all(np.isfinite(vals)) or np.linalg.norm(vals[6:]) < 0.5:
+            self.dropped["nonfinite"] += 1
+            return None
+        if vframe not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD):
+            self.dropped["frame"] += 1
+            return None
+        if stamp <= self._stamp:
+            self.dropped["out_of_order"] += 1
+            return None
+        self._stamp = stamp
+        yaw_near = self.latest.x[8] if self.latest is not None else 0.0
+        x = state_from_ned(p, v, q, yaw_near, vframe)
+        return VehicleState(x, stamp, now)
+
+    def poll(self) -> VehicleState | None:
+        """Drain the socket; the newest valid state read now, or None."""
+        newest = None
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.dropped["refused"] += 1
+                continue
+            now = self.clock()
+            st = self.handle(data, addr, now)
+            if st is not None:
+                if newest is not None:
+                    self.superseded += 1
+                newest = st
+                self.latest, self.latest_time = st, now
+        return newest
+
+    def wait(self, timeout: float) -> bool:
+        try:
+            r, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
+        except (OSError, ValueError):
+            return False
+        return bool(r)
+
+    @property
+    def mode(self) -> str | None:
+        return None if self.custom_mode is None else px4_mode_name(self.custom_mode)
+
+    def stats(self) -> dict:
+        return {"received": dict(self.received), "dropped": dict(self.dropped), "sent": dict(self.sent),
+                "superseded": int(self.superseded), "send_errors": int(self.send_errors)}
+
+    def close(self) -> None:
+        self.sock.close()
