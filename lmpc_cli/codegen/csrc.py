@@ -55,7 +55,7 @@ static lmpc_real s_cdyn[NY], s_uwarm[NW];
 static lmpc_real b[NY], cL[NY], e[NW], u[NW], w[NW], wh[NW], q[NW];
 static int W[NW];
 static unsigned char inW[NW];
-static lmpc_real side[NW], val[NW], Lc[NW * NW], r0[NW], q0[NW], q1[NW], qW[NW];
+static lmpc_real side[NW], val[NW], Lc[NW * (NW + 1) / 2], r0[NW], q0[NW], q1[NW], qW[NW];
 static lmpc_real gbuf[NY], rbuf[NW], un_ref[NW], q_prev[NW], u_prev[NW], qb[NW], ubar[NW], qn[NW], un[NW];
 static lmpc_real eta_x[NX], y[NY], z[NX + NW], bneg[NY], c2[NY], e2[NW], q2[NW], dx[NX], dy[NY], tx[NX];
 static lmpc_real st_bdyn[NX], st_b0[NN], st_lb[NW], st_ub[NW], st_ur0[MM];
@@ -205,7 +205,8 @@ static void axT_mul(const lmpc_real *restrict yv, lmpc_real *restrict out)
 }
 
 #define G_(r, c) lmpc_G[(long)(r) * NW + (c)]
-#define L_(r, c) Lc[(long)(r) * NW + (c)]
+/* the Cholesky factor of the working set, lower triangle packed by rows (only c <= r is used) */
+#define L_(r, c) Lc[((long)(r) * ((r) + 1)) / 2 + (c)]
 
 static void u_of_q(const lmpc_real *ev, int k, const lmpc_real *qv, lmpc_real *uv)
 {
