@@ -19,7 +19,8 @@ around it (:mod:`lmpc_cli.plants.mavlink` is the wire):
    every ``heartbeat_s``. The vehicle leaving offboard, disarming, or falling silent
    (no heartbeat for ``vehicle_heartbeat_timeout_s``) ends the flight.
 
-*Every end commands a safe mode*: an aborted flight (stale state, safety box, tilt, the
+*Every end commands a safe mode* once offboard was requested (before that the vehicle stays
+in the pilot's mode, ``safe_mode`` = ``none`` in the log): an aborted flight (stale state, safety box, tilt, the
 vehicle's own mode change, Ctrl-C/SIGTERM, a solver fault) sends ``DO_SET_MODE``
 ``safe_mode`` (``land``, or ``hold`` = auto-loiter) :data:`SAFE_MODE_REPEAT` times and waits
 up to ``safe_mode_ack_s`` for the acknowledgement (recorded); a completed flight hands the
@@ -275,7 +276,9 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
         gc.unfreeze()
         reason = guard.reason or reason or ""
         end_mode = safe_mode if reason else "hold"
-        if phase != "connect" or reason == "":
+        if phase not in ("offboard", "arm", "flight"):
+            end_mode = "none"  # offboard never requested: the vehicle stays in the pilot's hands
+        else:
             for _ in range(SAFE_MODE_REPEAT):
                 vehicle.set_mode(*mv.SAFE_MODES[end_mode])
             t_end = perf() + safe_mode_ack_s

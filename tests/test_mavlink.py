@@ -1,0 +1,377 @@
+"""The MAVLink plant (issue 17): frames, the wire, PX4's offboard rules in the SITL, the
+flight loop over it. Everything on 127.0.0.1."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymavlink")
+
+from lmpc_cli import sitl_mavlink  # noqa: E402
+from lmpc_cli.artifacts import read_plan, sha256, write_flight, read_flight  # noqa: E402
+from lmpc_cli.config import load_config  # noqa: E402
+from lmpc_cli.errors import ConfigError  # noqa: E402
+from lmpc_cli.flight import FlyOptions  # noqa: E402
+from lmpc_cli.mavlink_flight import fly_mavlink  # noqa: E402
+from lmpc_cli.metrics import tracking_errors  # noqa: E402
+from lmpc_cli.plants import mavlink as mv  # noqa: E402
+from lmpc_cli.vehicles.px4_quadrotor import rotation  # noqa: E402
+
+CONFIG = Path(__file__).resolve().parent.parent / "configs" / "px4_quadrotor.yaml"
+VEH = ("127.0.0.1", 14580)
+
+
+# ----------------------------------------------------------------------------- frames
+
+def test_constants_match_pymavlink():
+    from pymavlink.dialects.v20 import common as m
+    for name in ("MAV_FRAME_LOCAL_NED", "MAV_FRAME_BODY_FRD", "MAV_CMD_NAV_LAND", "MAV_CMD_DO_SET_MODE",
+                 "MAV_CMD_COMPONENT_ARM_DISARM", "MAV_MODE_FLAG_CUSTOM_MODE_ENABLED", "MAV_MODE_FLAG_SAFETY_ARMED",
+                 "MAV_RESULT_ACCEPTED", "MAV_RESULT_TEMPORARILY_REJECTED", "MAV_RESULT_DENIED",
+                 "MAV_TYPE_QUADROTOR", "MAV_TYPE_ONBOARD_CONTROLLER", "MAV_AUTOPILOT_PX4",
+                 "MAV_ESTIMATOR_TYPE_MOCAP", "MAV_STATE_ACTIVE"):
+        assert getattr(mv, name) == getattr(m, name), name
+    assert mv.TYPE_MASK == (m.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                            | m.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
+
+
+def test_known_displacement_each_way():
+    # the package's (x, y, z up) = (North, West, Up)
+    np.testing.assert_array_equal(mv.vector_to_ned([1.0, 2.0, 3.0]), [1.0, -2.0, -3.0])
+    np.testing.assert_array_equal(mv.vector_from_ned([1.0, -2.0, -3.0]), [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(mv.vector_to_ned([0.0, 0.0, 1.0]), [0.0, 0.0, -1.0])  # up is -down
+
+
+def test_known_rotations_each_way():
+    # yaw +90 deg in the package (nose to +y = West) is yaw -90 deg in NED
+    q = mv.attitude_to_ned(0.0, 0.0, math.pi / 2)
+    np.testing.assert_allclose(q, [math.cos(math.pi / 4), 0, 0, -math.sin(math.pi / 4)], atol=1e-15)
+    np.testing.assert_allclose(mv.attitude_from_ned(q), (0.0, 0.0, math.pi / 2), atol=1e-12)
+    # pitch +0.1 (nose down, thrust to +x) is FRD pitch -0.1 (nose down); roll keeps its sign
+    np.testing.assert_allclose(mv.quaternion_to_euler(mv.attitude_to_ned(0.2, 0.1, 0.0)), (0.2, -0.1, 0.0),
+                               atol=1e-12)
+    # the thrust axis: package pitch +0.1 tilts body up toward +x = North; in NED body z (down)
+    # points toward -North: R_ned @ (0, 0, -1) has a +North component
+    R = mv.quaternion_to_matrix(mv.attitude_to_ned(0.0, 0.1, 0.0))
+    assert (R @ [0, 0, -1.0])[0] == pytest.approx(math.sin(0.1))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.uniform([-1, -1, -3], [1, 1, 3])
+        Rn = mv.quaternion_to_matrix(mv.attitude_to_ned(*a))
+        np.testing.assert_allclose(Rn, mv.P @ rotation(*a) @ mv.P, atol=1e-12)
+        np.testing.assert_allclose(mv.attitude_from_ned(mv.attitude_to_ned(*a)), a, atol=1e-12)
+
+
+def test_state_through_odometry_both_velocity_frames():
+    x = np.array([1.0, -0.5, 2.0, 0.3, -0.2, 0.1, 0.05, -0.1, 3.0])
+    a, b = mv.Codec(1, 1), mv.Codec(245, 191)
+    for body in (True, False):
+        (msg,), bad = b.decode(a.odometry(x, 123, body_velocity=body))
+        assert bad == 0 and msg.frame_id == mv.MAV_FRAME_LOCAL_NED
+        got = mv.state_from_ned([msg.x, msg.y, msg.z], [msg.vx, msg.vy, msg.vz], msg.q, 3.0, msg.child_frame_id)
+        np.testing.assert_allclose(got, x, atol=1e-6)  # float32 on the wire
+    # facing West (package yaw +90 deg), moving North at 1 m/s: FRD body velocity is to the right
+    (msg,), _ = b.decode(a.odometry([0, 0, 0, 1.0, 0, 0, 0, 0, math.pi / 2], 1))
+    np.testing.assert_allclose([msg.vx, msg.vy, msg.vz], [0.0, 1.0, 0.0], atol=1e-6)
+
+
+def test_yaw_unwrapped_and_thrust_mapping():
+    assert mv.unwrap(-math.pi + 0.01, math.pi - 0.01) == pytest.approx(math.pi + 0.01)
+    assert mv.thrust_to_normalized(0.0, 0.5) == 0.5
+    assert mv.thrust_to_normalized(mv.G, 0.5) == 1.0 and mv.thrust_to_normalized(-2 * mv.G, 0.5) == 0.0
+    assert mv.thrust_from_normalized(mv.thrust_to_normalized(1.3, 0.45), 0.45) == pytest.approx(1.3)
+
+
+def test_setpoint_round_trip():
+    a, b = mv.Codec(245, 191), mv.Codec(1, 1)
+    (msg,), _ = b.decode(a.attitude_target(0.1, -0.2, 0.3, 0.4, 0.55, 1, 1))
+    assert msg.type_mask == mv.TYPE_MASK and msg.target_system == 1
+    np.testing.assert_allclose(mv.attitude_setpoint_from(msg), (0.1, -0.2, 0.3, 0.4, 0.55), atol=1e-6)
+
+
+def test_url():
+    assert mv.parse_url("mavlink://127.0.0.1:14580") == ("127.0.0.1", 14580, 1, 1)
+    assert mv.parse_url("mavlink://:14540?sysid=2") == ("", 14540, 2, 1)
+    for bad in ("udp://x:1", "mavlink://h", "mavlink://h:1?sysid=0", "mavlink://h:1?sysid=x"):
+        with pytest.raises(ConfigError, match="--plant"):
+            mv.parse_url(bad)
+
+
+# ----------------------------------------------------------------------------- the controller's link
+
+@pytest.fixture
+def link():
+    v = mv.MavlinkVehicle(f"mavlink://{VEH[0]}:{VEH[1]}", 0.5, 0.01)
+    yield v
+    v.close()
+
+
+def _from(codec_sys, comp=1):
+    return mv.Codec(codec_sys, comp)
+
+
+def test_garbage_and_foreign_messages_ignored_and_counted(link):
+    veh = _from(1)
+    x = np.zeros(9)
+    assert link.handle(veh.heartbeat(mv.OFFBOARD_MODE, True), VEH, 0.0) is None
+    assert link.mode == "offboard" and link.armed
+    assert link.handle(b"\x00garbage" * 5, VEH, 0.1) is None
+    assert link.handle(veh.odometry(x, 10)[:-3], VEH, 0.1) is None  # truncated
+    bad_crc = bytearray(veh.odometry(x, 11))
+    bad_crc[20] ^= 0xFF
+    assert link.handle(bytes(bad_crc), VEH, 0.1) is None
+    from pymavlink.dialects.v20 import common as m
+    assert link.handle(veh.pack(m.MAVLink_system_time_message(1, 2)), VEH, 0.1) is None  # a foreign type
+    assert link.dropped["garbage"] == 3 and link.dropped["ignored"] == 1
+    assert link.latest is None
+    st = link.handle(veh.odometry(x, 12), VEH, 0.2)
+    assert st is not None and link.received["odometry"] == 1
+    assert link.handle(veh.odometry(x, 12), VEH, 0.3) is None and link.dropped["out_of_order"] == 1
+
+
+def test_spoofed_sender_not_accepted(link):
+    x = np.ones(9) * 0.1
+    assert link.handle(_from(7).heartbeat(mv.OFFBOARD_MODE, True), VEH, 0.0) is None  # another system id
+    assert link.handle(_from(7).odometry(x, 5), VEH, 0.0) is None
+    assert link.handle(_from(1, 2).odometry(x, 5), VEH, 0.0) is None  # another component
+    assert link.handle(_from(1).odometry(x, 5), ("127.0.0.1", VEH[1] + 1), 0.0) is None  # another port
+    assert link.handle(_from(1).odometry(x, 5), ("127.0.0.2", VEH[1]), 0.0) is None  # another host
+    assert link.dropped["foreign_system"] == 3 and link.dropped["foreign_address"] == 2
+    assert link.custom_mode is None and link.latest is None
+
+
+# ----------------------------------------------------------------------------- PX4's rules
+
+@pytest.fixture
+def ep():
+    cfg = load_config(CONFIG)
+    return sitl_mavlink.make_endpoint(cfg, ideal=True)
+
+
+GCS = ("127.0.0.1", 40000)
+
+
+def _cmd(ep, t, command, *params, sysid=1):
+    c = mv.Codec(245, 191)
+    (reply, _), = ep.on_datagram(c.command_long(command, params, sysid, 1), GCS, t)
+    (ack,), _ = c.decode(reply)
+    return ack.result
+
+
+def _stream(ep, t0, t1, rate=100.0, sysid=1):
+    c = mv.Codec(245, 191)
+    t = t0
+    while t < t1:
+        ep.on_datagram(c.attitude_target(0, 0, 0, 0, 0.5, sysid, 1), GCS, t)
+        t += 1.0 / rate
+    return t
+
+
+def test_offboard_handshake_refused_out_of_order(ep):
+    R = mv
+    assert _cmd(ep, 0.0, R.MAV_CMD_COMPONENT_ARM_DISARM, 1) == R.MAV_RESULT_DENIED  # arm before offboard
+    assert _cmd(ep, 0.0, R.MAV_CMD_DO_SET_MODE, 1, 6, 0) == R.MAV_RESULT_TEMPORARILY_REJECTED  # no stream
+    t = _stream(ep, 0.0, 0.5)
+    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 6, 0) == R.MAV_RESULT_TEMPORARILY_REJECTED  # 0.5 s only
+    t = _stream(ep, t, 1.2, rate=1.5)  # below 2 Hz: gaps over 0.5 s restart the stream
+    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 6, 0) == R.MAV_RESULT_TEMPORARILY_REJECTED
+    _stream(ep, t, t + 1.0, rate=1.5)
+    assert ep.refused["offboard_without_setpoint_stream"] == 3 and ep.refused["arm_without_offboard"] == 1
+    t = _stream(ep, 3.0, 4.05)
+    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 6, 0) == R.MAV_RESULT_ACCEPTED and ep.mode == "offboard"
+    assert not ep.armed
+    assert _cmd(ep, t, R.MAV_CMD_COMPONENT_ARM_DISARM, 1) == R.MAV_RESULT_ACCEPTED and ep.armed
+    assert _cmd(ep, t, 12345) == R.MAV_RESULT_DENIED  # an unknown command
+
+
+def test_failsafe_after_com_of_loss_t(ep):
+    t = _stream(ep, 0.0, 1.05)
+    _cmd(ep, t, mv.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    _cmd(ep, t, mv.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    last = t - 0.01
+    ep.on_tick(last + 0.95)
+    assert ep.mode == "offboard" and ep.failsafe_events == 0
+    out = ep.on_tick(last + 1.05)
+    assert ep.mode == "land" and ep.armed and ep.failsafe_events == 1
+    hb = [mv.Codec(245, 191).decode(d)[0][0] for d, _, is_state in out if not is_state]
+    assert hb and mv.px4_mode_name(hb[0].custom_mode) == "land"
+    z0 = ep.plant.true_state[2]
+    for k in range(1, 400):
+        ep.on_tick(last + 1.05 + 0.01 * k)
+    assert ep.plant.true_state[2] < z0 - 0.5  # descending
+    # setpoints do not bring it back to offboard: the stream must be re-established and the mode requested
+    _stream(ep, 6.0, 6.2)
+    assert ep.mode in ("land",)
+
+
+def test_foreign_setpoints_and_garbage_ignored_by_the_vehicle(ep):
+    t = _stream(ep, 0.0, 1.05, sysid=2)  # addressed to another system
+    assert ep.dropped["foreign_system"] > 90
+    assert _cmd(ep, t, mv.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mv.MAV_RESULT_TEMPORARILY_REJECTED
+    assert ep.on_datagram(b"\xfd\x09garbage!!", GCS, t) == []
+    assert ep.dropped["garbage"] == 1
+
+
+# ----------------------------------------------------------------------------- the flight loop
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    import subprocess
+    import sys
+    d = tmp_path_factory.mktemp("mav")
+    subprocess.run([sys.executable, "-m", "lmpc_cli", "generate", str(CONFIG), "-o", str(d / "plan.h5"), "-q"],
+                   check=True, capture_output=True)
+    return load_config(CONFIG), read_plan(d / "plan.h5"), sha256(d / "plan.h5"), d
+
+
+class SimClock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, d):
+        self.t += max(0.0, d)
+
+
+class LoopbackVehicle(mv.MavlinkVehicle):
+    """The controller's link wired to a Px4Endpoint on a simulated clock: deterministic."""
+
+    def __init__(self, ep, clock, Ts, die_at=None):
+        super().__init__(f"mavlink://{VEH[0]}:{VEH[1]}", ep.hover_thrust, Ts, clock=clock)
+        self.ep, self.inbox, self.die_at = ep, [], die_at
+        self.next_tick = clock() + 0.3 * Ts
+
+    def _alive(self):
+        return self.die_at is None or self.clock() < self.die_at
+
+    def _send(self, data, kind):
+        self.sent[kind] += 1
+        if self._alive():
+            self.inbox += [d for d, _ in self.ep.on_datagram(data, GCS, self.clock())]
+
+    def _ticks(self, until):
+        while self.next_tick <= until and (self.die_at is None or self.next_tick < self.die_at):
+            self.inbox += [d for d, _, _ in self.ep.on_tick(self.next_tick)]
+            self.next_tick += self.Ts
+
+    def poll(self):
+        self._ticks(self.clock())
+        newest = None
+        inbox, self.inbox = self.inbox, []
+        for d in inbox:
+            st = self.handle(d, VEH, self.clock())
+            if st is not None:
+                newest = st
+                self.latest, self.latest_time = st, self.clock()
+        return newest
+
+    def wait(self, timeout):
+        if self.inbox:
+            return True
+        target = self.clock() + max(0.0, timeout)
+        if self.next_tick <= target and self._alive():
+            self.clock.t = self.next_tick
+            self._ticks(self.clock.t)
+            return True
+        self.clock.t = target
+        return False
+
+
+def _fly_loopback(planned, die_at=None, **kw):
+    cfg, plan, sha, _ = planned
+    clock = SimClock()
+    ep = sitl_mavlink.make_endpoint(cfg, seed=3)
+    veh = LoopbackVehicle(ep, clock, plan.Ts, die_at=None if die_at is None else clock.t + die_at)
+    fl = fly_mavlink(plan, sha, cfg, FlyOptions(seed=3), "mavlink://127.0.0.1:14580", vehicle=veh, clock=clock,
+                     sleep=clock.sleep, **kw)
+    veh.close()
+    return fl, ep
+
+
+def test_flight_over_mavlink_deterministic(planned, tmp_path):
+    fl, ep = _fly_loopback(planned)
+    assert fl.status == "completed", fl.status_reason
+    assert fl.extra["deadline_misses"] == 0 and fl.extra["states_fresh"] >= fl.t.size - 1  # tick 0 flies the lock-in state
+    assert '"offboard": "accepted"' in fl.extra["acks"] and '"arm": "accepted"' in fl.extra["acks"]
+    assert ep.mode == "hold" and ep.armed  # handed to hold, never disarmed in the air
+    assert [m for _, m, _ in ep.mode_log][:2] == ["offboard", "offboard"]
+    assert tracking_errors(fl)["rms_ref_m"] < 0.03
+    again, _ = _fly_loopback(planned)
+    np.testing.assert_array_equal(again.x, fl.x)  # the same flight, bit for bit
+    write_flight(tmp_path / "f.h5", fl, fl.model)
+    assert read_flight(tmp_path / "f.h5").status == "completed"
+
+
+def test_vehicle_death_aborts_to_safe_mode(planned, tmp_path):
+    fl, ep = _fly_loopback(planned, die_at=5.0)
+    assert fl.status == "aborted" and "no fresh state" in fl.status_reason
+    assert fl.extra["safe_mode"] == "land" and '"safe_mode_land": "no answer"' in fl.extra["acks"]
+    write_flight(tmp_path / "f.h5", fl, fl.model)
+    assert read_flight(tmp_path / "f.h5").status == "aborted"
+
+
+def test_vehicle_far_from_start_refused(planned):
+    cfg, plan, sha, _ = planned
+    clock = SimClock()
+    ep = sitl_mavlink.make_endpoint(cfg, seed=3)
+    ep.plant.reset(np.array([1.0, 0, 0, 0, 0, 0, 0, 0, 0]))
+    veh = LoopbackVehicle(ep, clock, plan.Ts)
+    fl = fly_mavlink(plan, sha, cfg, FlyOptions(), "mavlink://127.0.0.1:14580", vehicle=veh, clock=clock,
+                     sleep=clock.sleep)
+    assert fl.status == "aborted" and "from the plan's start" in fl.status_reason
+    assert ep.mode == "position" and not ep.armed and fl.extra["safe_mode"] == "none"  # never taken over
+
+
+def test_safety_box_abort_lands(planned):
+    cfg, plan, sha, _ = planned
+    import dataclasses
+    tight = dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, box_max=np.array([0.2, 2.0, 1.0])))
+    clock = SimClock()
+    ep = sitl_mavlink.make_endpoint(cfg, seed=3)
+    veh = LoopbackVehicle(ep, clock, plan.Ts)
+    fl = fly_mavlink(plan, sha, tight, FlyOptions(), "mavlink://127.0.0.1:14580", vehicle=veh, clock=clock,
+                     sleep=clock.sleep)
+    assert fl.status == "aborted" and "safety box" in fl.status_reason
+    assert ep.mode == "land" and '"safe_mode_land": "accepted"' in fl.extra["acks"]
+
+
+def test_not_a_px4_model_is_refused(planned):
+    cfg, plan, sha, _ = planned
+    other = load_config(CONFIG.parent / "point_mass.yaml")
+    with pytest.raises(ConfigError, match="px4_quadrotor"):
+        fly_mavlink(plan, sha, other, FlyOptions(), "mavlink://127.0.0.1:14580")
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("loss", [0.0, 0.05])
+def test_real_sockets_against_the_sitl(planned, loss):
+    """Over 127.0.0.1 in real time: tracks within 1.5x of the same plan flown in-process."""
+    from lmpc_cli.fly import fly
+    cfg, plan, sha, _ = planned
+    ev, info, stats = threading.Event(), {}, {}
+    th = threading.Thread(target=lambda: stats.update(sitl_mavlink.serve(
+        cfg, 0, stop_event=ev, loss=loss, seed=1, ready=lambda h, p: info.update(url=f"mavlink://{h}:{p}"))),
+        daemon=True)
+    th.start()
+    t_end = time.monotonic() + 10
+    while "url" not in info and time.monotonic() < t_end:
+        time.sleep(0.01)
+    try:
+        fl = fly_mavlink(plan, sha, cfg, FlyOptions(seed=1), info["url"])
+    finally:
+        ev.set()
+        th.join(5)
+    assert fl.status == "completed", fl.status_reason
+    ref = fly(plan, sha, cfg, FlyOptions(seed=1))
+    rms, rms_sim = tracking_errors(fl)["rms_ref_m"], tracking_errors(ref)["rms_ref_m"]
+    assert rms <= 1.5 * rms_sim, (rms, rms_sim)
+    assert fl.extra["deadline_misses"] <= 0.05 * fl.t.size  # a loaded shared host; the report has the canary
+    assert stats["refused"] == {} and stats["failsafe_events"] == 0
