@@ -128,6 +128,7 @@ def main(argv=None) -> int:
     ap.add_argument("--canary", action="store_true", help="run a 100 Hz canary beside (lateness figures)")
     ap.add_argument("--scale", type=float, default=None, help="simulation.disturbance_scale override")
     ap.add_argument("--precision", choices=("double", "float"), default="double")
+    ap.add_argument("--tables", choices=("auto", "compact", "full"), default="auto")
     a = ap.parse_args(argv)
     if a.scale is not None:
         variant = Path(tempfile.mkdtemp(prefix="lmpc-speed-")) / "config.yaml"
@@ -139,7 +140,7 @@ def main(argv=None) -> int:
     fl = fly(plan, "bench", cfg, FlyOptions(plant="sim", controller="pmpc", seed=1, trial=1), controller=tr)
     ks, X = np.arange(fl.t.size), fl.x
     with tempfile.TemporaryDirectory() as tmp:
-        rep = codegen.generate(plan, cfg, tmp, tracker=tr, precision=a.precision)
+        rep = codegen.generate(plan, cfg, tmp, tracker=tr, precision=a.precision, tables=a.tables)
         footprint(Path(tmp), rep)
         guard = canary(CANARY_S) if a.canary else contextlib.nullcontext({})
         with guard as can:

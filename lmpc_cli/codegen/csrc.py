@@ -672,7 +672,10 @@ int lmpc_prepare(int k)
         mvT(lmpc_lam_d + (long)d * NN * LMPC_SP * NY, NN * LMPC_SP, NY, lmpc_r + (long)jj * NN * LMPC_SP, s_cdyn);
     }
 #else
-    mvT(lmpc_Linv, NX, NY, st_bdyn, s_cdyn);
+    {   /* the table: L^{-1}_{:,x} b_dyn of every step */
+        int i;
+        for (i = 0; i < NY; ++i) s_cdyn[i] = lmpc_cdyn[(long)k * NY + i];
+    }
 #endif
     if (s_warm) awT_mul(s_y, s_uwarm);
     s_prep = k;

@@ -235,7 +235,7 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
         shifts.append(basis.shift(s, plan.lam, float(keys[0]))[:, :sp])
     real_bytes = 4 if precision == "float" else 8
     compact_n = NI * (2 * n * sp + m * sp + n) + steps * (s + 1 + qp.s_c + n * ny) * sp
-    full_n = K * (nx + n + nw + m)
+    full_n = K * (nx + n + nw + m + ny)
     form = tables if tables != "auto" else ("compact" if compact_n <= full_n else "full")
     hx_diag = bool(sv._hx_is_diag)
     wr = _Writer(precision)
@@ -293,7 +293,8 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
         wr.array("lmpc_c0", tr.c0)
         wr.array("lmpc_urc", tr.eta_u_ref @ qp.F.T)
         wr.array("lmpc_ur0", tr.u_ref)
-        externs.append("extern const lmpc_real lmpc_bdyn[], lmpc_c0[], lmpc_urc[], lmpc_ur0[];")
+        wr.array("lmpc_cdyn", tr.b_dyn @ sv.Linv[:nx, :])  # L^{-1}_{:,x} b_dyn of every step
+        externs.append("extern const lmpc_real lmpc_bdyn[], lmpc_c0[], lmpc_urc[], lmpc_ur0[], lmpc_cdyn[];")
     fp = fingerprint(plan, cfg)
     sizes = {"N": n, "M": m, "NV": nv, "S": s, "SP": sp, "SC": qp.s_c, "NX": "(LMPC_N * LMPC_S)",
              "NY": "(LMPC_NX + LMPC_N)", "NW": "(LMPC_M * LMPC_SC)", "K": K, "NI": NI, "STEPS": steps,
