@@ -83,6 +83,7 @@ class Px4Endpoint:
         self.refused: Counter = Counter()
         self.acks_sent: Counter = Counter()
         self.failsafe_events = 0
+        self.failsafe_log: list[tuple[float, float]] = []  # (last setpoint, failsafe), s
         self.mode_log: list[tuple[float, str, bool]] = []
         self.armed_s = 0.0
         self._out: list[tuple[bytes, tuple[str, int]]] = []
@@ -232,6 +233,7 @@ class Px4Endpoint:
             if self.mode == "offboard" and now - self._last_sp > self.com_of_loss_t:
                 self._integrate_to(self._last_sp + self.com_of_loss_t)
                 self.failsafe_events += 1
+                self.failsafe_log.append((self._last_sp, now))
                 self._set(now, self.failsafe, True)
             if self.armed:
                 self._integrate_to(now)
@@ -375,6 +377,7 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         "send_errors": st["send_errors"], "received": dict(ep.received), "dropped": dict(ep.dropped),
         "refused": dict(ep.refused), "acks": {f"{c}:{r}": n for (c, r), n in ep.acks_sent.items()},
         "failsafe_events": ep.failsafe_events, "mode": ep.mode, "armed": ep.armed,
+        "failsafe_after_last_setpoint_s": [round(b - a, 4) for a, b in ep.failsafe_log],
         "modes": [[round(t - t0, 3), m, a] for t, m, a in ep.mode_log], "armed_s": ep.armed_s,
         "duration_s": clock() - t0, "stopped_by": flag["stop"],
     }
