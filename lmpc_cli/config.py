@@ -30,7 +30,7 @@ from .problem import Basis, make_basis
 from .safe_yaml import brief
 from .solvers import SOLVERS
 from .trajectories import Trajectory, trajectory_from_mapping
-from .validate import as_array, nonnegative, positive, weight_matrix
+from .validate import as_array, check_keys, nearest, nonnegative, positive, weight_matrix
 
 #: Largest number of intervals N generated unless the config allows more
 #: (``generation.max_intervals``): 20 min of trajectory at the paper's T = 0.05 s, about a
@@ -194,8 +194,20 @@ class ExperimentConfig:
         return yaml.safe_dump(self.resolved, sort_keys=False)
 
 
-_SECTIONS = {"model", "basis", "controller", "generation", "trajectory", "learning",
-             "simulation", "safety", "seed", "name"}
+#: the top-level keys of a config file (docs/config.md documents each key of every section;
+#: tests/test_config_reference.py keeps the page and these sets in step)
+TOP_LEVEL_KEYS = ("name", "seed", "model", "basis", "controller", "generation", "trajectory", "learning",
+                  "simulation", "safety")
+#: the keys of the sections parsed here (``model`` and ``simulation``: the vehicle's ``model_keys`` and
+#: ``simulation_keys``; ``trajectory``: :data:`lmpc_cli.trajectories.SHAPE_KEYS`)
+SECTION_KEYS = {
+    "basis": ("s", "lambda", "t_constraints"),
+    "controller": ("Ts", "Q", "R", "solver", "tol", "max_iter", "s", "t_constraints", "offset_free",
+                   "offset_free_gain"),
+    "generation": ("T", "N_pred", "Q_bar", "R_bar", "beta", "max_intervals"),
+    "learning": ("Q_KF", "R_KF", "P0", "T_v", "r"),
+    "safety": ("box_min", "box_max", "max_tilt", "state_timeout_periods", "max_nonconverged", "state_limits"),
+}
 
 
 def load_config(path: str | Path) -> ExperimentConfig:
@@ -224,15 +236,13 @@ def load_config_text(text: str, source: str = "<config>", base_dir: Path | None 
         raise ConfigError(msg if msg.startswith(source) else f"{source}: {msg}") from None
 
 
-def _section(raw: Mapping, name: str, allowed: set[str]) -> dict:
+def _section(raw: Mapping, name: str) -> dict:
     sec = raw.get(name, {})
     if sec is None:
         sec = {}
     if not isinstance(sec, Mapping):
         raise ConfigError(f"{name}: expected a mapping, got {type(sec).__name__}")
-    unknown = set(sec) - allowed
-    if unknown:
-        raise ConfigError(f"{name}: unknown key {sorted(unknown)[0]!r}")
+    check_keys(sec, SECTION_KEYS[name], name)
     return dict(sec)
 
 
@@ -242,7 +252,7 @@ def _weights(value: Any, names: tuple[str, ...], where: str, definite: bool) -> 
         diag = np.zeros(len(names))
         for key, w in value.items():
             if key not in names:
-                raise ConfigError(f"{where}: {key!r} is not one of {', '.join(names)}")
+                raise ConfigError(f"{where}: {key!r} is not one of {', '.join(names)}" + nearest(key, names))
             diag[names.index(key)] = nonnegative(w, f"{where}.{key}")
         value = diag
     elif isinstance(value, (int, float)) and not isinstance(value, bool):
@@ -251,20 +261,17 @@ def _weights(value: Any, names: tuple[str, ...], where: str, definite: bool) -> 
 
 
 def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig:
-    unknown = set(raw) - _SECTIONS
-    if unknown:
-        raise ConfigError(f"unknown section {sorted(unknown)[0]!r}")
+    check_keys(raw, TOP_LEVEL_KEYS, "", what="section")
     if "model" not in raw:
         raise ConfigError("missing section 'model'")
     vehicle, model, model_resolved = vehicles.model_from_mapping(raw["model"], base_dir=base_dir, where="model")
     n, m, nv = model.n, model.m, model.nv
 
-    bsec = _section(raw, "basis", {"s", "lambda", "t_constraints"})
+    bsec = _section(raw, "basis")
     b = make_basis(bsec.get("s", 5), bsec.get("lambda", 5.0), bsec.get("t_constraints", "gauss-laguerre"))
     check_laguerre(model, b.lam, "model.A")
 
-    csec = _section(raw, "controller", {"Ts", "Q", "R", "solver", "tol", "max_iter", "s", "t_constraints",
-                                        "offset_free", "offset_free_gain"})
+    csec = _section(raw, "controller")
     if vehicle.default_weights is None and ("Q" not in csec or "R" not in csec):
         raise ConfigError("controller: Q and R are required for a user model")
     Q_default, R_default = vehicle.default_weights or (None, None)
@@ -290,7 +297,7 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     t_c_online = online.rule if online.rule != "explicit" else online.t_c.tolist()
     controller = ControllerConfig(Ts, Q, R, solver, tol, max_iter, online.s, t_c_online, offset_free, of_gain)
 
-    gsec = _section(raw, "generation", {"T", "N_pred", "Q_bar", "R_bar", "beta", "max_intervals"})
+    gsec = _section(raw, "generation")
     T = positive(gsec.get("T", 0.05), "generation.T")
     ratio = T / Ts
     if abs(ratio - round(ratio)) > 1e-9 * ratio:
@@ -302,7 +309,7 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     max_intervals = positive(gsec.get("max_intervals", MAX_INTERVALS), "generation.max_intervals", integer=True)
     generation = GenerationConfig(T, N_pred, Q_bar, R_bar, beta, max_intervals)
 
-    lsec = _section(raw, "learning", {"Q_KF", "R_KF", "P0", "T_v", "r"})
+    lsec = _section(raw, "learning")
     Q_KF = _weights(lsec.get("Q_KF", [0.1] * nv), tuple(f"v{i + 1}" for i in range(nv)), "learning.Q_KF", False)
     R_KF = _weights(lsec.get("R_KF", [1e-5] * n), model.state_names, "learning.R_KF", True)
     P0 = _weights(lsec.get("P0", [1.0] * nv), tuple(f"v{i + 1}" for i in range(nv)), "learning.P0", True)
@@ -310,8 +317,7 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
     r = nonnegative(lsec.get("r", 0.1), "learning.r")
     learning = LearningConfig(Q_KF, R_KF, P0, T_v, r)
 
-    ssec = _section(raw, "safety", {"box_min", "box_max", "max_tilt", "state_timeout_periods",
-                                    "max_nonconverged", "state_limits"})
+    ssec = _section(raw, "safety")
     box_min = as_array(ssec.get("box_min", [-2.0, -2.0, -1.0]), "safety.box_min", (3,))
     box_max = as_array(ssec.get("box_max", [2.0, 2.0, 1.0]), "safety.box_max", (3,))
     if np.any(box_min >= box_max):
@@ -327,7 +333,8 @@ def _build(raw: Mapping, source: str, base_dir: Path | None) -> ExperimentConfig
         raise ConfigError(f"safety.state_limits: expected a mapping of state names to limits, got {brief(given)}")
     for key, lim in given.items():
         if not isinstance(key, str) or key not in limits:
-            raise ConfigError(f"safety.state_limits: {brief(key)} is not one of {', '.join(model.state_names)}")
+            raise ConfigError(f"safety.state_limits: {brief(key)} is not one of {', '.join(model.state_names)}"
+                              + nearest(key, model.state_names))
         limits[key] = positive(lim, f"safety.state_limits.{key}")
     safety = SafetyConfig(box_min, box_max, max_tilt, timeout, max_nc,
                           np.array([limits[k] for k in model.state_names]))

@@ -30,8 +30,11 @@ the number of intervals N; N above ``max_intervals`` (default
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import time
+import warnings
 from typing import Callable
 
 import numpy as np
@@ -106,35 +109,11 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
         check_learned(learned, cfg, N * steps)
         eta_v_all = np.asarray(disturbance_at(learned.eta_v, learned.T_v, np.arange(N) * T, s, lam))
 
-    eta_x = np.zeros((N, n * s))
-    eta_u = np.zeros((N, m * s))
-    x_b = np.zeros((N, n))
     x0_des = np.nan_to_num(desired.x[0], nan=0.0)
-    n_box = 0
     every = max(1, -(-N // PROGRESS_STEPS))
-    for j in range(N):
-        t_j = j * T
-        x_b[j, offsets] = lookup.at(np.array([t_j + W]))[0, offsets]
-        Xbar = _window_projection(lookup, t_j, W, x_b[j], s, lam, gen.beta)  # (n, s)
-        c_x = (Q_bar @ Xbar).reshape(-1)  # (Q_bar kron I_s) vec(Xbar)
-        ev = eta_v_all[j]
-        f = S_u.T @ (QJ @ (S_v @ ev) - c_x)
-        if j == 0:
-            C = E0 @ S_u
-            d = x0_des - x_b[0] - E0 @ (S_v @ ev)  # (24)
-        else:
-            x_end = ET @ eta_x[j - 1] + x_b[j - 1]
-            u_end = UT @ eta_u[j - 1]
-            C = np.vstack([E0 @ S_u, U0])
-            d = np.concatenate([x_end - x_b[j] - E0 @ (S_v @ ev), u_end])  # (21), (22)
-        eu = _solve_interval(H, f, C, d, F, lb, ub)
-        if eu is None or np.any(F @ eu > ub + 1e-9) or np.any(F @ eu < lb - 1e-9):
-            raise InfeasibleError(_diagnose(C, d, F, lb, ub, j, t_j, model, b.t_c, H))
-        n_box += int(np.any(np.isclose(F @ eu, lb, atol=1e-9) | np.isclose(F @ eu, ub, atol=1e-9)))
-        eta_u[j] = eu
-        eta_x[j] = S_u @ eu + S_v @ ev
-        if progress is not None and ((j + 1) % every == 0 or j + 1 == N):
-            progress(j + 1, N)
+    parts = (N, n, m, s, lam, T, W, gen.beta, lookup, offsets, Q_bar, QJ, S_u, S_v, H, E0, U0, ET, UT, F,
+             eta_v_all, x0_des, model, b.t_c)
+    eta_x, eta_u, x_b, n_box = _intervals(parts, lb, ub, progress, every)
 
     t = np.arange(N * steps) * Ts
     x, u = sample_plan(eta_x, eta_u, x_b, T, t, s, lam)
@@ -149,7 +128,138 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     stats["beta"] = gen.beta
     stats["t_task_start"], stats["t_task_end"] = desired.t_task
     stats["learned"] = learned is not None
+    free_fit = None  # the fit without the input box: where the box was active, what the basis resolves
+    if n_box:
+        try:
+            fx, fu, fb, _ = _intervals(parts, np.full_like(lb, -np.inf), np.full_like(ub, np.inf), None, every)
+            free = sample_plan(fx, fu, fb, T, t, s, lam)[0]
+            free_fit = fit_errors(dataclasses.replace(plan, x=free), desired)["rms_fit"]
+        except InfeasibleError:
+            free_fit = None
+    stats["warnings"] = json.dumps(plan_warnings(plan, cfg, desired, stats, free_fit))
     return Plan(**{**plan.__dict__, "stats": stats})
+
+
+def _intervals(parts: tuple, lb: np.ndarray, ub: np.ndarray, progress: Callable[[int, int], None] | None,
+               every: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The QP of every interval, in order (the loop of :func:`generate`): eta_x, eta_u, x_b and
+    the number of intervals with an active input box. ``lb``, ``ub``: the sampled box (23)
+    (infinite: the fit without it)."""
+    (N, n, m, s, lam, T, W, beta, lookup, offsets, Q_bar, QJ, S_u, S_v, H, E0, U0, ET, UT, F,
+     eta_v_all, x0_des, model, t_c) = parts
+    eta_x = np.zeros((N, n * s))
+    eta_u = np.zeros((N, m * s))
+    x_b = np.zeros((N, n))
+    n_box = 0
+    for j in range(N):
+        t_j = j * T
+        x_b[j, offsets] = lookup.at(np.array([t_j + W]))[0, offsets]
+        Xbar = _window_projection(lookup, t_j, W, x_b[j], s, lam, beta)  # (n, s)
+        c_x = (Q_bar @ Xbar).reshape(-1)  # (Q_bar kron I_s) vec(Xbar)
+        ev = eta_v_all[j]
+        f = S_u.T @ (QJ @ (S_v @ ev) - c_x)
+        if j == 0:
+            C = E0 @ S_u
+            d = x0_des - x_b[0] - E0 @ (S_v @ ev)  # (24)
+        else:
+            x_end = ET @ eta_x[j - 1] + x_b[j - 1]
+            u_end = UT @ eta_u[j - 1]
+            C = np.vstack([E0 @ S_u, U0])
+            d = np.concatenate([x_end - x_b[j] - E0 @ (S_v @ ev), u_end])  # (21), (22)
+        eu = _solve_interval(H, f, C, d, F, lb, ub)
+        if eu is None or np.any(F @ eu > ub + 1e-9) or np.any(F @ eu < lb - 1e-9):
+            raise InfeasibleError(_diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H, (s, lam, W, beta)))
+        n_box += int(np.any(np.isclose(F @ eu, lb, atol=1e-9) | np.isclose(F @ eu, ub, atol=1e-9)))
+        eta_u[j] = eu
+        eta_x[j] = S_u @ eu + S_v @ ev
+        if progress is not None and ((j + 1) % every == 0 or j + 1 == N):
+            progress(j + 1, N)
+    return eta_x, eta_u, x_b, n_box
+
+
+#: ``generate`` warns when the input box (23) is active in more than this share of the intervals:
+#: the plan then rides the actuator limits most of the time, with no margin left for the tracker
+WARN_BOX_SHARE = 0.5
+#: ... when a specified state's fit RMS over the task is more than this many times the fit of the
+#: same generation without the input box (what the basis and the dynamics resolve) ...
+WARN_FIT_RATIO = 10.0
+#: ... and more than this share of that state's excursion over the task (max - min of the desired
+#: samples): a miss of a tenth of a millimetre on a 20 cm circle is no reason to warn
+WARN_FIT_SHARE = 0.01
+#: ... or, whatever the cause, when a specified state's fit RMS over the task is more than this share
+#: of its excursion: the plan is then not the desired path (a 20 cm circle missed by 2 cm RMS)
+WARN_FIT_OFF = 0.1
+#: ... when the plan's inputs leave the box between the constraint instants by more than this
+#: share of the input's range u_max - u_min (the box holds only at the instants t_i of (23))
+WARN_BETWEEN_SHARE = 0.05
+
+
+def plan_warnings(plan: Plan, cfg: ExperimentConfig, desired: Desired, stats: dict,
+                  free_fit: np.ndarray | None = None) -> list[str]:
+    """What is implausible about a plan's settings, one line each, naming the config key
+    (docs/config.md, "What generate warns about"; ``lmpc generate --strict`` refuses them).
+
+    ``free_fit``: the RMS fit per specified state without the input box (None: the box was
+    never active, the fit is the free one).
+    """
+    out: list[str] = []
+    gen, model = cfg.generation, cfg.model
+    t0, t1 = desired.t_task
+    task = (t1 - t0) if t1 > t0 else desired.duration
+    W = gen.N_pred * gen.T
+    if gen.T > task:
+        out.append(f"generation.T: one interval ({gen.T:g} s) is longer than the task ({task:g} s)")
+    elif W > desired.duration:
+        out.append(f"generation.N_pred: the window N_pred T = {gen.N_pred} x {gen.T:g} s = {W:g} s is longer "
+                   f"than the whole trajectory ({desired.duration:g} s with lead-in and lead-out)")
+    n_box = int(stats.get("intervals_with_active_box", 0))
+    if n_box > WARN_BOX_SHARE * plan.N:
+        out.append(f"model.u_min/u_max: the input box (23) is active in {n_box} of {plan.N} intervals "
+                   f"({100 * n_box / plan.N:.0f}%, above {100 * WARN_BOX_SHARE:.0f}%): the trajectory asks "
+                   "for more than the inputs give")
+    spec = np.flatnonzero(desired.specified)
+    names, units = model.state_names, model.state_units
+    task_mask = (plan.t >= t0 - 1e-9) & (plan.t <= t1 + 1e-9)
+    missed: set[int] = set()
+    if free_fit is not None and spec.size:
+        fit = np.asarray(stats["rms_fit"], dtype=float)
+        d = plan.desired_x[task_mask][:, spec]
+        excursion = np.ptp(d, axis=0) if d.size else np.zeros(spec.size)
+        scale = np.where(excursion > 0, excursion, max(float(np.max(excursion, initial=0.0)), 0.0))
+        for k, i in enumerate(spec):
+            if fit[k] > WARN_FIT_RATIO * free_fit[k] and fit[k] > WARN_FIT_SHARE * scale[k]:
+                ratio = f"{fit[k] / free_fit[k]:.0f}x" if free_fit[k] > 0 else "far above"
+                out.append(f"trajectory: the plan misses {names[i]} by {fit[k]:.3g} {units[i]} RMS over the task, "
+                           f"{ratio} the {free_fit[k]:.3g} {units[i]} the basis fits without the input box "
+                           f"(the box binds; the desired {names[i]} spans {excursion[k]:.3g} {units[i]})")
+                missed.add(i)
+    if spec.size:
+        fit = np.asarray(stats["rms_fit"], dtype=float)
+        d = plan.desired_x[task_mask][:, spec]
+        excursion = np.ptp(d, axis=0) if d.size else np.zeros(spec.size)
+        for k, i in enumerate(spec):
+            if i not in missed and excursion[k] > 0 and fit[k] > WARN_FIT_OFF * excursion[k]:
+                out.append(f"trajectory: the plan misses {names[i]} by {fit[k]:.3g} {units[i]} RMS over the task, "
+                           f"{100 * fit[k] / excursion[k]:.0f}% of the {excursion[k]:.3g} {units[i]} the desired "
+                           f"{names[i]} spans (above {100 * WARN_FIT_OFF:.0f}%)")
+    tg = np.arange(0.0, plan.T, 1e-3)
+    ug = np.einsum("ks,jms->jkm", basis.tau(tg, plan.s, plan.lam), plan.eta_u.reshape(plan.N, model.m, plan.s))
+    viol = np.max(np.maximum(np.maximum(model.u_min - ug, ug - model.u_max), 0.0), axis=(0, 1))  # (m,)
+    share = viol / (model.u_max - model.u_min)
+    a = int(np.argmax(share))
+    if share[a] > WARN_BETWEEN_SHARE:
+        out.append(f"basis.t_constraints: the plan's {model.input_names[a]} leaves the box by up to {viol[a]:.3g} "
+                   f"{model.input_units[a]} between the constraint instants ({100 * share[a]:.0f}% of its range, "
+                   f"above {100 * WARN_BETWEEN_SHARE:.0f}%)")
+    zero = [names[i] for i in spec if gen.Q_bar[i, i] == 0.0]
+    if zero:
+        out.append(f"generation.Q_bar: zero weight on the specified state(s) {', '.join(zero)}: the plan ignores "
+                   "the desired trajectory there")
+    zero_q = [names[i] for i in spec if cfg.controller.Q[i, i] == 0.0]
+    if zero_q:
+        out.append(f"controller.Q: zero weight on the specified state(s) {', '.join(zero_q)}: the tracker ignores "
+                   "the plan there")
+    return out
 
 
 def plan_intervals(duration: float, T: float) -> int:
@@ -260,7 +370,9 @@ def _solve_interval(H, f, C, d, F, lb, ub) -> np.ndarray | None:
         prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(y, cp.psd_wrap(Hr)) + fr @ y),
                           [Fr @ y <= ub - c0 + widen, Fr @ y >= lb - c0 - widen])
         try:
-            prob.solve(solver=cp.CLARABEL)
+            with warnings.catch_warnings():  # "Solution may be inaccurate": judged below, not leaked
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(solver=cp.CLARABEL)
         except cp.error.SolverError:
             continue
         if y.value is not None and prob.status in ("optimal", "optimal_inaccurate"):
@@ -303,7 +415,26 @@ def _kkt(H: np.ndarray, f: np.ndarray, C: np.ndarray, d: np.ndarray) -> np.ndarr
     return sol[: H.shape[0]]
 
 
-def _diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H) -> str:
+#: an unweighted Gramian of the basis over the window worse conditioned than this: the Laguerre
+#: functions are nearly linearly dependent there (lambda too slow for the window, or s too large)
+GRAMIAN_COND_MAX = 1e10
+
+
+def _ill_conditioned(j: int, t_j: float, H: np.ndarray, basis_of: tuple) -> str:
+    """Name the setting behind an ill-conditioned fit: basis.lambda (or s) when the basis itself is
+    nearly dependent over the window, else generation.beta or basis.s."""
+    s, lam, W, beta = basis_of
+    head = f"interval j={j} (t = {t_j:.3f} s): the fit (19) is numerically ill-conditioned"
+    cond0 = float(np.linalg.cond(basis.gramian(s, lam, W, 0.0)))
+    if cond0 > GRAMIAN_COND_MAX:
+        return (f"basis.lambda: {lam:g} 1/s is too slow for the window N_pred T = {W:g} s (lambda N_pred T = "
+                f"{lam * W:.3g}): its {s} Laguerre functions are nearly linearly dependent there (Gramian "
+                f"condition number {cond0:.1e}); {head}; raise basis.lambda (the paper: 5 1/s for a 1.25 s "
+                "window) or lower basis.s")
+    return (f"{head} (Hessian condition number {np.linalg.cond(H):.1e}); reduce basis.s or generation.beta")
+
+
+def _diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H, basis_of) -> str:
     """Name the binding constraint of an infeasible interval."""
     import cvxpy as cp
 
@@ -312,7 +443,9 @@ def _diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H) -> str:
     slack = cp.Variable(F.shape[0], nonneg=True)
     prob = cp.Problem(cp.Minimize(cp.sum(slack)), [C @ x == d, F @ x <= ub + slack, F @ x >= lb - slack])
     try:
-        prob.solve(solver=cp.CLARABEL)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=cp.CLARABEL)
     except cp.error.SolverError:
         prob = None
     if prob is None or prob.status not in ("optimal", "optimal_inaccurate"):
@@ -320,8 +453,7 @@ def _diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H) -> str:
     w = F @ x.value
     k = int(np.argmax(slack.value))
     if slack.value[k] <= 1e-8 * max(1.0, float(np.max(np.abs(ub - lb)))):
-        return (f"interval j={j} (t = {t_j:.3f} s): the fit (19) is numerically ill-conditioned (Hessian "
-                f"condition number {np.linalg.cond(H):.1e}); reduce basis.s or generation.beta")
+        return _ill_conditioned(j, t_j, H, basis_of)
     s_c = len(t_c)
     inp, inst = divmod(k, s_c)
     side = "u_max" if w[k] > ub[k] else "u_min"

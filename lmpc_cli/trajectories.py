@@ -28,6 +28,7 @@ import numpy as np
 
 from . import artifacts as art
 from .errors import ConfigError, LmpcError
+from .validate import check_keys, nearest
 
 #: sample period of the built-in shapes; the generation integrals are exact
 #: for the piecewise-linear interpolant, whose error is O(dt^2 |x''|) (~1e-8 m here)
@@ -67,14 +68,16 @@ class Desired:
         return out
 
 
-_SHAPE_KEYS = {
-    "circle": {"diameter", "period", "revolutions", "direction"},
-    "figure8": {"size", "period"},
-    "pulse": {"amplitude", "duration", "axis"},
-    "step": {"dx", "dy", "dz", "hold"},
-    "file": {"path"},
+#: the keys of each trajectory ``kind`` (besides :data:`COMMON_KEYS`); docs/config.md documents each
+SHAPE_KEYS = {
+    "circle": ("diameter", "period", "revolutions", "direction"),
+    "figure8": ("size", "period"),
+    "pulse": ("amplitude", "duration", "axis"),
+    "step": ("dx", "dy", "dz", "hold"),
+    "file": ("path",),
 }
-_COMMON_KEYS = {"kind", "lead_in", "lead_out", "specify_z", "specify_yaw"}
+#: the keys every trajectory kind accepts
+COMMON_KEYS = ("kind", "lead_in", "lead_out", "specify_z", "specify_yaw")
 
 
 #: most samples a desired trajectory may have (built-in shapes with their leads, at DT_FINE:
@@ -148,11 +151,10 @@ def trajectory_from_mapping(cfg: Any, base_dir: Path | None = None, where: str =
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{where}: expected a mapping")
     kind = cfg.get("kind")
-    if not isinstance(kind, str) or kind not in _SHAPE_KEYS:
-        raise ConfigError(f"{where}.kind: expected one of {sorted(_SHAPE_KEYS)}, got {kind!r}")
-    unknown = set(map(str, cfg)) - _SHAPE_KEYS[kind] - _COMMON_KEYS
-    if unknown:
-        raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r} for kind {kind!r}")
+    if not isinstance(kind, str) or kind not in SHAPE_KEYS:
+        raise ConfigError(f"{where}.kind: expected one of {sorted(SHAPE_KEYS)}, got {kind!r}"
+                          + nearest(kind, SHAPE_KEYS))
+    check_keys({str(k): None for k in cfg}, COMMON_KEYS + SHAPE_KEYS[kind], where, extra=f" for kind {kind!r}")
     lead_in = _nonneg(cfg.get("lead_in", 0.0), f"{where}.lead_in")
     lead_out = _nonneg(cfg.get("lead_out", 0.0), f"{where}.lead_out")
     specify_z = _flag(cfg.get("specify_z", True), f"{where}.specify_z")

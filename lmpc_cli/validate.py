@@ -7,7 +7,8 @@ none uses ``assert``, which vanishes under ``python -O``.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+import difflib
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -130,6 +131,32 @@ def weight_matrix(value: Any, name: str, size: int, definite: bool) -> np.ndarra
     if not definite and eig.min() < -1e-12 * scale:
         raise ConfigError(f"{name}: must be positive semi-definite (smallest eigenvalue {eig.min():.3g})")
     return 0.5 * (arr + arr.T)
+
+
+def nearest(name: Any, valid: Iterable[str]) -> str:
+    """``"; did you mean 'x'?"`` for the valid name nearest ``name`` (:func:`difflib.get_close_matches`),
+    or ``""``."""
+    near = difflib.get_close_matches(str(name), [str(v) for v in valid], n=1) if isinstance(name, str) else []
+    return f"; did you mean {near[0]!r}?" if near else ""
+
+
+def unknown_name(where: str, name: Any, valid: Iterable[str], what: str = "key", extra: str = "") -> str:
+    """The one-line message for an unknown key (or section, state, parameter, kind): it names
+    ``where`` and the key, suggests the nearest valid one (:func:`difflib.get_close_matches`)
+    and lists the valid ones, in the order given (a set: sorted)."""
+    valid = sorted(valid) if isinstance(valid, (set, frozenset)) else list(valid)
+    hint = nearest(name, valid) or ";"
+    head = f"{where}: " if where else ""
+    return f"{head}unknown {what} {name!r}{extra}{hint} valid: {', '.join(str(v) for v in valid)}"
+
+
+def check_keys(section: Mapping, valid: Iterable[str], where: str, what: str = "key", extra: str = "") -> None:
+    """Refuse a key of ``section`` not in ``valid`` (the first in sorted order), with
+    :func:`unknown_name`'s message."""
+    ordered = sorted(valid) if isinstance(valid, (set, frozenset)) else tuple(valid)
+    unknown = sorted((k for k in section if k not in ordered), key=str)
+    if unknown:
+        raise ConfigError(unknown_name(where, unknown[0], ordered, what, extra))
 
 
 def _shape_str(shape: Sequence[Any]) -> str:

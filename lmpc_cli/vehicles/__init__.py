@@ -30,7 +30,7 @@ from typing import Any, Mapping, Protocol
 
 from ..errors import ConfigError
 from ..models import LinearModel
-from ..validate import unknown_name
+from ..validate import nearest
 from . import flying_platform, linear, point_mass, px4_quadrotor
 from .linear import LinearPlant, LinearSimulation
 from .plant import Plant
@@ -74,9 +74,8 @@ NAMES = tuple(VEHICLES)
 def get(kind: Any, where: str = "model.kind") -> Vehicle:
     """The vehicle named ``kind``; a ConfigError naming ``where`` and listing :data:`VEHICLES` otherwise."""
     if not isinstance(kind, str) or kind not in VEHICLES:
-        if isinstance(kind, str):
-            raise ConfigError(unknown_name(where, kind, tuple(VEHICLES), what="vehicle kind"))
-        raise ConfigError(f"{where}: expected one of {', '.join(repr(n) for n in VEHICLES)}, got {kind!r}")
+        raise ConfigError(f"{where}: expected one of {', '.join(repr(n) for n in VEHICLES)}, got {kind!r}"
+                          + nearest(kind, VEHICLES))
     return VEHICLES[kind]
 
 

@@ -23,7 +23,7 @@ import scipy.linalg
 
 from ..errors import ConfigError, RunTimeFailure
 from ..models import LinearModel, discretize, make_model
-from ..validate import as_array, nonnegative
+from ..validate import as_array, check_keys, nonnegative
 from .plant import StatePlant
 
 class LinearPlant(StatePlant):
@@ -123,8 +123,11 @@ def _broadcast(value, size: int, name: str) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- the vehicle
 
-_MODEL_KEYS = {"kind", "name", "A", "B", "G", "u_min", "u_max", "u_hover", "state_names",
-               "input_names", "state_units", "input_units"}
+#: the keys of a linear model's ``model`` section (docs/config.md)
+MODEL_KEYS = ("kind", "name", "A", "B", "G", "u_min", "u_max", "u_hover", "state_names", "input_names",
+              "state_units", "input_units")
+#: the keys of its ``simulation`` section (:class:`LinearSimulation`)
+SIMULATION_KEYS = ("noise_std", "disturbance")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,13 +155,13 @@ class Linear:
     kind = "linear"
     #: none: controller.Q and controller.R are required
     default_weights = None
+    model_keys = MODEL_KEYS
+    simulation_keys = SIMULATION_KEYS
 
     def parse_model(self, section: Mapping[str, Any], base_dir: Path | None = None,
                     where: str = "model") -> tuple[LinearModel, dict]:
         """The model the section's matrices describe, and the section as resolved."""
-        unknown = set(section) - _MODEL_KEYS
-        if unknown:
-            raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r}")
+        check_keys(section, MODEL_KEYS, where, extra=" for a linear model")
         for key in ("A", "B", "u_min", "u_max"):
             if key not in section:
                 raise ConfigError(f"{where}: missing key {key!r}")
@@ -173,10 +176,7 @@ class Linear:
 
     def parse_simulation(self, section: Mapping[str, Any], model: LinearModel) -> LinearSimulation:
         """Validate the ``simulation`` section used by :class:`LinearPlant`."""
-        unknown = set(section) - {"noise_std", "disturbance"}
-        if unknown:
-            raise ConfigError(f"simulation: unknown key {sorted(unknown)[0]!r} for a linear model "
-                              "(expected noise_std, disturbance)")
+        check_keys(section, SIMULATION_KEYS, "simulation", extra=" for a linear model")
         noise = section.get("noise_std", 0.0)
         if isinstance(noise, (int, float)) and not isinstance(noise, bool):
             noise_std: float | tuple[float, ...] = nonnegative(noise, "simulation.noise_std")

@@ -32,13 +32,17 @@ import numpy as np
 from .. import frames
 from ..errors import ConfigError, LmpcError, RunTimeFailure
 from ..models import LinearModel, make_model
-from ..validate import as_array, nonnegative, positive
+from ..validate import as_array, check_keys, nonnegative, positive
 from .plant import StatePlant
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz")
 STATE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s")
 INPUT_NAMES = ("ax", "ay", "az")
 INPUT_UNITS = ("m/s^2", "m/s^2", "m/s^2")
+
+#: the keys of its ``model`` and ``simulation`` sections (docs/config.md)
+MODEL_KEYS = ("kind", "a_max")
+SIMULATION_KEYS = ("dt", "drag", "disturbance", "noise_position", "noise_velocity")
 
 #: default acceleration box, m/s^2 per axis
 A_MAX = 2.0
@@ -124,13 +128,13 @@ class PointMass:
     kind = "point_mass"
     #: position errors weigh most; inputs in m/s^2
     default_weights = ([100.0, 100.0, 100.0, 1.0, 1.0, 1.0], [0.01, 0.01, 0.01])
+    model_keys = MODEL_KEYS
+    simulation_keys = SIMULATION_KEYS
 
     def parse_model(self, section: Mapping[str, Any], base_dir: Path | None = None,
                     where: str = "model") -> tuple[LinearModel, dict]:
         """``kind`` and ``a_max`` (m/s^2: one number for the three axes, or three)."""
-        unknown = set(section) - {"kind", "a_max"}
-        if unknown:
-            raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r} (expected kind, a_max)")
+        check_keys(section, MODEL_KEYS, where, extra=" for a point mass")
         raw = section.get("a_max", A_MAX)
         if isinstance(raw, (int, float)) and not isinstance(raw, bool):
             a_max = np.full(3, positive(raw, f"{where}.a_max"))
@@ -141,11 +145,7 @@ class PointMass:
         return linearize(a_max), {"kind": self.kind, "a_max": a_max.tolist()}
 
     def parse_simulation(self, section: Mapping[str, Any], model: LinearModel) -> SimConfig:
-        fields = {f.name for f in dataclasses.fields(SimConfig)}
-        unknown = set(section) - fields
-        if unknown:
-            raise ConfigError(f"simulation: unknown key {sorted(unknown)[0]!r} for a point mass "
-                              f"(expected {', '.join(sorted(fields))})")
+        check_keys(section, SIMULATION_KEYS, "simulation", extra=" for a point mass")
         base = SimConfig()
         kw: dict[str, Any] = {}
         for name in ("dt", "drag", "noise_position", "noise_velocity"):

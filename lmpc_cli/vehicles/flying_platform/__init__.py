@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ...models import LinearModel, disturbance_matrix
+from ...validate import check_keys
 from . import params, sim
 
 #: Section VI-C of the paper: the controller's weights Q (states) and R (inputs), diagonal
@@ -31,11 +32,16 @@ class FlyingPlatform:
     kind = "flying_platform"
     #: the paper's weights, where the config gives none
     default_weights = (PAPER_Q, PAPER_R)
+    #: the ``model`` section: the parameter keys of :mod:`.params` and G
+    model_keys = params._MODEL_KEYS + ("G",)
+    simulation_keys = sim.SIMULATION_KEYS
 
     def parse_model(self, section: Mapping[str, Any], base_dir: Path | None = None,
                     where: str = "model") -> tuple[LinearModel, dict]:
         """The hover linearization of the parameters the section names, and the resolved
         section (every parameter inlined, and G when given)."""
+        if isinstance(section, Mapping):
+            check_keys({str(k): None for k in section}, self.model_keys, where, extra=" for a flying_platform")
         rest = {k: v for k, v in section.items() if k != "G"}
         p, resolved = params.params_from_mapping(rest, base_dir=base_dir, where=where)
         model = params.linearize(p)

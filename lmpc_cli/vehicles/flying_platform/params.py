@@ -42,7 +42,7 @@ import numpy as np
 from ... import frames, safe_yaml
 from ...errors import ConfigError
 from ...models import LinearModel, make_model
-from ...validate import as_array, nonnegative, positive
+from ...validate import as_array, check_keys, nonnegative, positive, unknown_name
 
 __all__ = [
     "FPParams", "default_params", "default_model", "params_from_mapping", "linearize",
@@ -314,7 +314,9 @@ def default_model() -> LinearModel:
 # configuration
 # ---------------------------------------------------------------------------
 
-_MODEL_KEYS = {"kind", "vehicle", "overrides", "params"}
+_MODEL_KEYS = ("kind", "vehicle", "params", "overrides")
+#: the parameter names of ``params``, ``overrides`` and a vehicle file (docs/config.md)
+PARAM_KEYS = _FIELDS
 
 
 def _check_params(values: Mapping[str, Any], where: str) -> FPParams:
@@ -365,8 +367,7 @@ def _merge(values: dict, extra: Any, where: str) -> None:
                           f"got {type(extra).__name__}")
     for key, v in extra.items():
         if key not in _FIELDS:
-            raise ConfigError(f"{where}: unknown parameter {key!r} "
-                              f"(expected one of {', '.join(_FIELDS)})")
+            raise ConfigError(unknown_name(where, key, _FIELDS, what="parameter"))
         values[key] = v
 
 
@@ -389,10 +390,7 @@ def params_from_mapping(cfg: Mapping[str, Any], base_dir: Path | None = None,
     """
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{where}: expected a mapping, got {type(cfg).__name__}")
-    unknown = sorted(set(map(str, cfg)) - _MODEL_KEYS)
-    if unknown:
-        raise ConfigError(f"{where}: unknown key {unknown[0]!r} "
-                          f"(expected {', '.join(sorted(_MODEL_KEYS))})")
+    check_keys({str(k): None for k in cfg}, _MODEL_KEYS, where, extra=" for a flying_platform")
     kind = cfg.get("kind", "flying_platform")
     if kind != "flying_platform":
         raise ConfigError(f"{where}.kind: expected 'flying_platform', got {kind!r}")

@@ -58,7 +58,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ...errors import ConfigError, LmpcError, RunTimeFailure
-from ...validate import as_array, nonnegative, positive
+from ...validate import as_array, check_keys, nonnegative, positive
 from .params import FPParams, fields_equal, hover_input, wrench_matrix
 
 __all__ = ["SimConfig", "sim_config_from_mapping", "Simulator", "state_derivative",
@@ -192,6 +192,8 @@ class SimConfig:
 _SIM_ARRAYS = {"com_offset": (3,), "thrust_gain_error": (3,), "flap_bias": (3, 2), "jet_force": (3,),
                "jet_center": (3,)}
 _SIM_FIELDS = tuple(f.name for f in dataclasses.fields(SimConfig))
+#: the keys of the ``simulation`` section (docs/config.md)
+SIMULATION_KEYS = ("ideal",) + _SIM_FIELDS
 
 
 def sim_config_from_mapping(cfg: Mapping[str, Any] | None,
@@ -207,10 +209,7 @@ def sim_config_from_mapping(cfg: Mapping[str, Any] | None,
         cfg = {}
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{where}: expected a mapping, got {type(cfg).__name__}")
-    unknown = sorted(set(map(str, cfg)) - set(_SIM_FIELDS) - {"ideal"})
-    if unknown:
-        raise ConfigError(f"{where}: unknown key {unknown[0]!r} "
-                          f"(expected one of ideal, {', '.join(_SIM_FIELDS)})")
+    check_keys({str(k): None for k in cfg}, SIMULATION_KEYS, where, extra=" for a flying_platform")
     ideal = cfg.get("ideal", False)
     if not isinstance(ideal, bool):
         raise ConfigError(f"{where}.ideal: expected true or false, got {ideal!r}")
