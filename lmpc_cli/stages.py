@@ -52,8 +52,14 @@ def trajectory_key(cfg: ExperimentConfig, K: int) -> str:
 
 
 def run_generate(config: str | Path, out: str | Path, disturbance: str | Path | None = None,
-                 progress: Progress = None) -> art.Plan:
-    """``lmpc generate``: Section III, (40) with a learned disturbance."""
+                 progress: Progress = None, strict: bool = False,
+                 warn: Callable[[str], None] | None = None) -> art.Plan:
+    """``lmpc generate``: Section III, (40) with a learned disturbance.
+
+    The plan's implausible settings (:func:`lmpc_cli.generate.plan_warnings`, recorded in its
+    stats as ``warnings``) go to ``warn``, one line each, naming the config; with ``strict`` the
+    first is a ConfigError and no plan is written.
+    """
     art.check_output(out, inputs=(config, disturbance))
     cfg = load_config(config)
     learned = art.read_learned(disturbance) if disturbance is not None else None
@@ -70,8 +76,18 @@ def run_generate(config: str | Path, out: str | Path, disturbance: str | Path | 
     except LmpcError as exc:  # the trajectory's errors (a shape's key, a trajectory file) name the config
         msg = str(exc)
         raise type(exc)(msg if msg.startswith(cfg.source) else f"{cfg.source}: {msg}") from None
+    found = json.loads(plan.stats.get("warnings", "[]"))
+    if strict and found:
+        more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
+        raise ConfigError(f"{cfg.source}: {found[0]}{more}; --strict: no plan written")
+    if warn is not None:
+        for w in found:
+            warn(f"{cfg.source}: {w}")
+    if disturbance is not None:  # which trial's estimate this plan was made with (lmpc report's loop)
+        plan.stats["disturbance_sha256"] = art.sha256(disturbance)
     art.write_plan(out, plan, inputs=(config, disturbance))
     return plan
+
 
 
 def _plan_length(cfg: ExperimentConfig) -> int:
@@ -153,6 +169,48 @@ def check_plan(plan: art.Plan, path: str | Path) -> None:
                                     f"(relative difference {err:.2g})")
 
 
+def check_config_matches(plan: art.Plan, cfg: ExperimentConfig, plan_path: str | Path,
+                         config: str | Path) -> None:
+    """Refuse a config (``lmpc fly --config``) that does not describe the plan: another basis
+    (s, lambda, constraint instants), interval T, model or desired trajectory. One line naming
+    the first difference (the model's fingerprint is checked by the caller)."""
+    def refuse(what: str) -> None:
+        raise ConfigError(f"{config}: does not match the plan {plan_path}: {what}; fly the plan without "
+                          "--config, or regenerate it from this config")
+
+    b = cfg.basis
+    if b.s != plan.s:
+        refuse(f"basis.s is {b.s}, the plan's {plan.s}")
+    if not np.isclose(b.lam, plan.lam, rtol=1e-12, atol=0.0):
+        refuse(f"basis.lambda is {b.lam:g} 1/s, the plan's {plan.lam:g} 1/s")
+    if b.t_c.shape != plan.t_constraints.shape or not np.allclose(b.t_c, plan.t_constraints, rtol=1e-12, atol=1e-15):
+        refuse(f"basis.t_constraints is {b.rule} {np.round(b.t_c, 6).tolist()} s, the plan's "
+               f"{plan.t_constraints_rule} {np.round(plan.t_constraints, 6).tolist()} s")
+    if not np.isclose(cfg.generation.T, plan.T, rtol=1e-12, atol=0.0):
+        refuse(f"generation.T is {cfg.generation.T:g} s, the plan's {plan.T:g} s")
+    names = cfg.model.state_names
+    if tuple(names) != tuple(plan.model.state_names):
+        refuse(f"model.state_names are {', '.join(names)}, the plan's {', '.join(plan.model.state_names)}")
+    desired = cfg.trajectory.desired(names, source=cfg.source)
+    K = plan.t.size
+    if plan_intervals(desired.duration, plan.T) * int(round(plan.T / plan.Ts)) != K:
+        refuse(f"trajectory: {desired.duration:g} s long, the plan's {K * plan.Ts:g} s")
+    want = desired.at(plan.t)
+    have = plan.desired_x[:K]
+    spec_c, spec_p = np.isfinite(want).all(axis=0), np.isfinite(have).all(axis=0)
+    if not np.array_equal(spec_c, spec_p):
+        refuse(f"trajectory: specifies {', '.join(n for n, f in zip(names, spec_c) if f) or 'no state'}, the plan "
+               f"{', '.join(n for n, f in zip(names, spec_p) if f) or 'no state'}")
+    if spec_c.any():
+        diff = np.abs(want[:, spec_c] - have[:, spec_c])
+        scale = max(1.0, float(np.max(np.abs(have[:, spec_c]))))
+        if float(np.max(diff)) > 1e-9 * scale:
+            k, i = np.unravel_index(int(np.argmax(diff)), diff.shape)
+            name = [n for n, f in zip(names, spec_c) if f][i]
+            unit = cfg.model.state_units[names.index(name)]
+            refuse(f"trajectory: the desired {name} differs by {diff[k, i]:.3g} {unit} at t = {plan.t[k]:.2f} s")
+
+
 def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controller: str = "pmpc",
             solver: str | None = None, seed: int | None = None, trial: int = 1,
             config: str | Path | None = None, ideal: bool = False, progress: Progress = None,
@@ -183,6 +241,7 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
         if cfg.model.fingerprint() != plan.model.fingerprint():
             raise ArtifactError(f"{plan_path}: plan was made for another model than {config} describes "
                                 f"({plan.model.name}, n={plan.model.n}, m={plan.model.m}); regenerate it")
+        check_config_matches(plan, cfg, plan_path, config)
     else:
         cfg = config_of(plan_path, plan.config_yaml)
         if cfg.model.fingerprint() != plan.model.fingerprint():
@@ -271,6 +330,7 @@ def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
     trials = trial_dirs(run_dir)
     if not trials:
         raise ConfigError(f"{run_dir}: no trial_K folders with flights")
+    trials, ignored = current_loop(trials)
     rows, missing = [], []
     for k, d in trials:
         fpath = d / "flight.h5"
@@ -306,11 +366,13 @@ def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
     summary = {"run": str(run_dir), "trials": rows}
     if missing:
         summary["incomplete"] = missing
+    if ignored:
+        summary["ignored"] = ignored
     if len(rows) > 1:
         summary["ratio_last_to_first_rms"] = rows[-1]["rms_xy_mm"] / rows[0]["rms_xy_mm"]
     art.write_text_atomic(run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
     art.write_text_atomic(run_dir / "summary.md", summary_markdown(summary))
-    if not missing:
+    if not missing and not ignored:
         summary["figures"] = [str(p) for p in plot_report(run_dir, run_dir, pdf=pdf)]
         return summary
     # a half-finished loop: draw the trials in the table only (links to them in a scratch folder)
@@ -322,6 +384,39 @@ def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
                 (d / name).symlink_to((run_dir / f"trial_{r['trial']}" / name).resolve())
         summary["figures"] = [str(p) for p in plot_report(Path(tmp), run_dir, pdf=pdf)]
     return summary
+
+
+def current_loop(trials: list[tuple[int, Path]]) -> tuple[list[tuple[int, Path]], list[dict]]:
+    """The trial folders of the current loop, and those left from an earlier one.
+
+    Trial 1 starts the loop. Trial k > 1 belongs to it while its plan was generated with
+    trial k-1's ``learned.h5`` as it is now (the plan's ``disturbance_sha256``) and from the same
+    configuration as trial 1's plan; from the first that was not (a run of more trials before a
+    config change: its trial 5 was planned from another trial 4), the trials are ignored.
+    Trials without a plan are kept (``run_report`` lists them as incomplete).
+    """
+    if not trials or trials[0][0] != 1:
+        return trials, []
+    first = trials[0][1] / "plan.h5"
+    config1 = art.read_plan(first).config_yaml if first.exists() else None
+    for pos, (k, d) in enumerate(trials[1:], start=1):
+        ppath, prev = d / "plan.h5", trials[pos - 1][1] / "learned.h5"
+        if not ppath.exists():
+            continue
+        plan = art.read_plan(ppath)
+        why = None
+        if config1 is not None and plan.config_yaml != config1:
+            why = "planned from another configuration than trial 1"
+        elif trials[pos - 1][0] != k - 1:
+            why = f"no trial_{k - 1} folder before it"
+        else:
+            used = plan.stats.get("disturbance_sha256")
+            if isinstance(used, str) and prev.exists() and used != art.sha256(prev):
+                why = f"planned from another trial_{k - 1}/learned.h5 than the one there now"
+        if why is not None:
+            return trials[:pos], [{"trial": j, "reason": f"from an earlier loop ({why})" if j == k else
+                                   f"from an earlier loop (after trial {k})"} for j, _ in trials[pos:]]
+    return trials, []
 
 
 def summary_markdown(summary: dict) -> str:
@@ -339,6 +434,9 @@ def summary_markdown(summary: dict) -> str:
     incomplete = summary.get("incomplete", [])
     if incomplete:
         lines += [""] + [f"trial {r['trial']}: not in the table: {r['reason']}" for r in incomplete]
+    ignored = summary.get("ignored", [])
+    if ignored:
+        lines += ["", "Ignored: " + "; ".join(f"trial_{r['trial']}/ {r['reason']}" for r in ignored)]
     return "\n".join(lines) + "\n"
 
 
