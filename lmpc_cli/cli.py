@@ -146,11 +146,14 @@ def generate(
     out: Annotated[Path, typer.Option("-o", "--out", help="Plan file to write (lmpc.plan, HDF5).")],
     disturbance: Annotated[Optional[Path], typer.Option(
         "--disturbance", help="Learned disturbance (lmpc.learned) to replan with, eq. (40).")] = None,
+    strict: Annotated[bool, typer.Option(help="Refuse implausible settings (the warnings of docs/config.md): "
+                                              "exit 2, no plan written.")] = False,
     quiet: Quiet = False,
 ) -> None:
     """Turn a desired trajectory into a feasible plan (Section III, eqs. 13-24; 40)."""
     bar = _Bar("generate", quiet)
-    plan = _run(lambda: run_generate(config, out, disturbance, progress=bar))
+    plan = _run(lambda: run_generate(config, out, disturbance, progress=bar, strict=strict,
+                                     warn=lambda w: (bar.close(), typer.echo(f"warning: {w}", err=True))))
     bar.close()
     st = plan.stats
     msg = (f"wrote {out}: {plan.N} intervals, K={plan.t.size} samples, "
