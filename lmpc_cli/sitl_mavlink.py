@@ -72,6 +72,7 @@ class Px4Endpoint:
         self.u = np.zeros(4)
         self.plant.reset(np.zeros(9))
         self.hold_point = np.zeros(3)
+        self._pos_i = np.zeros(3)
         self.z_start = 0.0
         self._t_int: float | None = None  # the plant is integrated up to this time (when armed)
         self._last_sp = -math.inf
@@ -95,7 +96,7 @@ class Px4Endpoint:
             return
         while t - self._t_int > 1e-7:
             dt = min(t - self._t_int, self.Ts)
-            u = self.u if self.mode == "offboard" else self._position_loop()
+            u = self.u if self.mode == "offboard" else self._position_loop(dt)
             try:
                 self.plant.step(u, dt)
             except RunTimeFailure:
@@ -108,11 +109,14 @@ class Px4Endpoint:
                 self._set(self._t_int, "land", False)  # landed: PX4 disarms
                 return
 
-    def _position_loop(self) -> np.ndarray:
-        """PX4's hold/land flown here: a PD on position through the inner loop (deviation input)."""
+    def _position_loop(self, dt: float) -> np.ndarray:
+        """PX4's hold/land flown here: a PID on position through the inner loop (deviation input;
+        the integral, like PX4's, takes out the wind and the hover-thrust error)."""
         x = self.plant.true_state
         p, v, yaw = x[0:3], x[3:6], x[8]
-        a = 1.5 * (self.hold_point - p) - 2.0 * v
+        e = self.hold_point - p
+        self._pos_i = np.clip(self._pos_i + e * dt, -2.0, 2.0)
+        a = 1.5 * e - 2.0 * v + 0.6 * self._pos_i
         if self.mode == "land":
             a[2] = 2.0 * (-0.5 - v[2])
         c, s = math.cos(yaw), math.sin(yaw)
@@ -125,6 +129,7 @@ class Px4Endpoint:
             self.mode_log.append((now, mode, armed))
         if mode in ("hold", "land") and self.mode not in ("hold", "land"):
             self.hold_point = self.plant.true_state[0:3].copy()
+            self._pos_i = np.zeros(3)
         self.mode, self.armed = mode, armed
         if not armed:
             self._t_int = None
@@ -155,8 +160,7 @@ class Px4Endpoint:
             target = getattr(msg, "target_system", None)
             if kind == "HEARTBEAT":
                 self.received["heartbeat"] += 1
-                if self.peer is None:
-                    self.peer = addr
+                self.peer = addr  # PX4's UDP link answers the newest sender
                 continue
             if kind not in ("SET_ATTITUDE_TARGET", "COMMAND_LONG"):
                 self.dropped["ignored"] += 1
