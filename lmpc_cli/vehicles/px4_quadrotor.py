@@ -74,7 +74,7 @@ import numpy as np
 from .. import frames
 from ..errors import ConfigError, LmpcError, RunTimeFailure
 from ..models import LinearModel, make_model
-from ..validate import as_array, nonnegative, positive
+from ..validate import as_array, check_keys, nonnegative, positive
 from .plant import StatePlant
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw")
@@ -237,13 +237,11 @@ class Px4Quadrotor:
     kind = "px4_quadrotor"
     #: position errors weigh most; attitude mildly; inputs rad, rad/s, m/s^2
     default_weights = ([100.0, 100.0, 100.0, 5.0, 5.0, 5.0, 1.0, 1.0, 1.0], [1.0, 1.0, 0.5, 0.02])
+    model_keys = ("kind",) + tuple(f.name for f in dataclasses.fields(Params))
+    simulation_keys = tuple(f.name for f in dataclasses.fields(SimConfig))
 
     def parse_params(self, section: Mapping[str, Any], where: str = "model") -> Params:
-        fields = {f.name for f in dataclasses.fields(Params)}
-        unknown = set(section) - fields - {"kind"}
-        if unknown:
-            raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r} for a px4_quadrotor "
-                              f"(expected {', '.join(sorted(fields))})")
+        check_keys(section, self.model_keys, where, extra=" for a px4_quadrotor")
         base = Params()
         kw = _floats(section, base, ("tau_roll", "tau_pitch", "gain_roll", "gain_pitch", "tilt_max",
                                      "yaw_rate_max", "thrust_max"), where, positive)
@@ -264,11 +262,7 @@ class Px4Quadrotor:
         return linearize(p), p.resolved()
 
     def parse_simulation(self, section: Mapping[str, Any], model: LinearModel) -> SimConfig:
-        fields = {f.name for f in dataclasses.fields(SimConfig)}
-        unknown = set(section) - fields
-        if unknown:
-            raise ConfigError(f"simulation: unknown key {sorted(unknown)[0]!r} for a px4_quadrotor "
-                              f"(expected {', '.join(sorted(fields))})")
+        check_keys(section, self.simulation_keys, "simulation", extra=" for a px4_quadrotor")
         base = SimConfig()
         kw = _floats(section, base, ("dt", "tau_roll", "tau_pitch", "gain_roll", "gain_pitch", "tau_yaw_rate",
                                      "hover_thrust"), "simulation", positive)
