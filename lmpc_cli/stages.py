@@ -322,15 +322,25 @@ def run_learn(flight_path: str | Path, out: str | Path, prior: str | Path | None
 # ----------------------------------------------------------------------------- report
 
 
-def run_report(run_dir: str | Path, pdf: bool = False) -> dict:
-    """``lmpc report``: summary.json, summary.md and the figures of a trial loop."""
+def run_report(run_dir: str | Path, pdf: bool = False, trials: int | None = None) -> dict:
+    """``lmpc report``: summary.json, summary.md and the figures of a trial loop.
+
+    Only the current loop (:func:`current_loop`) and, with ``trials`` (``make trials``'
+    TRIALS), only its trials 1..trials: the folders beyond are listed as ``ignored``.
+    """
     run_dir = Path(run_dir)
     for name in ("summary.json", "summary.md"):
         art.check_output(run_dir / name)
-    trials = trial_dirs(run_dir)
-    if not trials:
+    if not trial_dirs(run_dir):
         raise ConfigError(f"{run_dir}: no trial_K folders with flights")
-    trials, ignored = current_loop(trials)
+    if trials is not None:
+        trials = check_count(trials, "--trials", 1)
+    found, ignored = current_loop(trial_dirs(run_dir))
+    if trials is not None:
+        ignored = [{"trial": k, "reason": f"beyond the {trials} trials of this loop"} for k, _ in found
+                   if k > trials] + ignored
+        found = [(k, d) for k, d in found if k <= trials]
+    trials = found
     rows, missing = [], []
     for k, d in trials:
         fpath = d / "flight.h5"

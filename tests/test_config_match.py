@@ -104,3 +104,7 @@ def test_report_tables_only_the_current_loop(tmp_path, monkeypatch):
     s4b = stages.run_report(run_dir)
     assert [r["trial"] for r in s4b["trials"]] == [1, 2, 3, 4]
     assert "another trial_4/learned.h5" in s4b["ignored"][0]["reason"]
+    # with the loop's TRIALS given (make trials): only trials 1..TRIALS
+    s3 = stages.run_report(run_dir, trials=3)
+    assert [r["trial"] for r in s3["trials"]] == [1, 2, 3]
+    assert [r["trial"] for r in s3["ignored"]] == [4, 5] and "beyond the 3 trials" in s3["ignored"][0]["reason"]
