@@ -116,7 +116,7 @@ class Px4Endpoint:
         p, v, yaw = x[0:3], x[3:6], x[8]
         e = self.hold_point - p
         self._pos_i = np.clip(self._pos_i + e * dt, -2.0, 2.0)
-        a = 1.5 * e - 2.0 * v + 0.6 * self._pos_i
+        a = 2.5 * e - 2.8 * v + 1.5 * self._pos_i
         if self.mode == "land":
             a[2] = 2.0 * (-0.5 - v[2])
         c, s = math.cos(yaw), math.sin(yaw)
@@ -128,8 +128,7 @@ class Px4Endpoint:
         if mode != self.mode or armed != self.armed:
             self.mode_log.append((now, mode, armed))
         if mode in ("hold", "land") and self.mode not in ("hold", "land"):
-            self.hold_point = self.plant.true_state[0:3].copy()
-            self._pos_i = np.zeros(3)
+            self.hold_point = self.plant.true_state[0:3].copy()  # the integral persists (PX4's trim)
         self.mode, self.armed = mode, armed
         if not armed:
             self._t_int = None
