@@ -376,3 +376,51 @@ def test_real_sockets_against_the_sitl(planned, loss):
     rms, rms_sim = tracking_errors(fl)["rms_ref_m"], tracking_errors(ref)["rms_ref_m"]
     assert rms <= 1.5 * rms_sim, (rms, rms_sim)
     assert stats["refused"] == {} and stats["failsafe_events"] == 0
+
+
+class _Faulty:
+    """A controller that raises at step ``k_fault`` (a solver fault mid-flight)."""
+
+    def __init__(self, inner, k_fault):
+        self.inner, self.k_fault = inner, k_fault
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def step(self, k, x0):
+        if k == self.k_fault and k > 0:
+            raise FloatingPointError("the solver blew up")
+        return self.inner.step(k, x0)
+
+
+def test_solver_fault_and_ctrl_c_land(planned, monkeypatch):
+    import os
+    import signal
+    from lmpc_cli.controllers import make
+    cfg, plan, sha, _ = planned
+    clock = SimClock()
+    ep = sitl_mavlink.make_endpoint(cfg, seed=3)
+    veh = LoopbackVehicle(ep, clock, plan.Ts)
+    ctl = _Faulty(make("pmpc", plan, cfg), 200)
+    fl = fly_mavlink(plan, sha, cfg, FlyOptions(), "mavlink://127.0.0.1:14580", vehicle=veh, clock=clock,
+                     sleep=clock.sleep, controller=ctl)
+    assert fl.status == "aborted" and "FloatingPointError" in fl.status_reason and fl.t.size == 200
+    assert ep.mode == "land" and '"safe_mode_land": "accepted"' in fl.extra["acks"]
+
+    clock = SimClock()
+    ep = sitl_mavlink.make_endpoint(cfg, seed=3)
+    veh = LoopbackVehicle(ep, clock, plan.Ts)
+    t_int = clock.t + 4.0
+    poll = veh.poll
+
+    def poll_then_interrupt():
+        if clock.t >= t_int and not getattr(veh, "_sent_sigint", False):
+            veh._sent_sigint = True
+            os.kill(os.getpid(), signal.SIGINT)
+        return poll()
+
+    monkeypatch.setattr(veh, "poll", poll_then_interrupt)
+    fl = fly_mavlink(plan, sha, cfg, FlyOptions(), "mavlink://127.0.0.1:14580", vehicle=veh, clock=clock,
+                     sleep=clock.sleep, safe_mode="hold")
+    assert fl.status == "aborted" and "interrupted by the user" in fl.status_reason
+    assert ep.mode == "hold" and fl.extra["safe_mode"] == "hold"
