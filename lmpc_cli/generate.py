@@ -48,6 +48,9 @@ from .learn import disturbance_at
 from .problem import dynamics_matrices
 from .trajectories import Desired
 
+#: largest lambda N_pred T: e^{-lambda t} over the window stays above the smallest double (e^-700)
+LAMBDA_W_MAX = 700.0
+
 #: calls of ``progress`` per generation, at most (plus one after the last interval)
 PROGRESS_STEPS = 200
 
@@ -89,6 +92,10 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     offsets = np.array([i for i in model.offset_states() if spec[i]], dtype=int)
 
     W = N_pred * T
+    if not lam * W <= LAMBDA_W_MAX:
+        raise ConfigError(f"basis.lambda: {lam:g} 1/s is too fast for the window N_pred T = {W:g} s (lambda N_pred T "
+                          f"= {lam * W:.3g} > {LAMBDA_W_MAX:g}): its Laguerre functions vanish (underflow) within it; "
+                          "lower basis.lambda (the paper: 5 1/s for a 1.25 s window)")
     J = basis.gramian(s, lam, W, gen.beta)
     A_x, B_u, G_v = dynamics_matrices(model, s, lam)
     S_u = -np.linalg.solve(A_x, B_u)
@@ -434,7 +441,7 @@ def _ill_conditioned(j: int, t_j: float, H: np.ndarray, basis_of: tuple) -> str:
     return (f"{head} (Hessian condition number {np.linalg.cond(H):.1e}); reduce basis.s or generation.beta")
 
 
-def _diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H, basis_of) -> str:
+def _diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H, basis_of: tuple | None = None) -> str:
     """Name the binding constraint of an infeasible interval."""
     import cvxpy as cp
 
@@ -453,6 +460,9 @@ def _diagnose(C, d, F, lb, ub, j, t_j, model, t_c, H, basis_of) -> str:
     w = F @ x.value
     k = int(np.argmax(slack.value))
     if slack.value[k] <= 1e-8 * max(1.0, float(np.max(np.abs(ub - lb)))):
+        if basis_of is None:
+            return (f"interval j={j} (t = {t_j:.3f} s): the fit (19) is numerically ill-conditioned (Hessian "
+                    f"condition number {np.linalg.cond(H):.1e}); reduce basis.s or generation.beta")
         return _ill_conditioned(j, t_j, H, basis_of)
     s_c = len(t_c)
     inp, inst = divmod(k, s_c)
