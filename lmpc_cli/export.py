@@ -30,7 +30,9 @@ topic                         schema                           content, per step
 ============================= ================================ =======================================
 
 A plan (``lmpc.plan``) gives ``/plan/state``, ``/plan/input`` and ``/plan/desired`` (the
-desired samples, null where unspecified). Non-finite numbers are written as ``null``
+desired samples, null where unspecified); a learned file (``lmpc.learned``) the posterior
+mean of the disturbance, ``/learned/disturbance`` (``v0`` .. , the columns of G), and its
+standard deviation, ``/learned/disturbance_std``, every Ts. Non-finite numbers are written as ``null``
 (JSON has no NaN). The log has no separate commanded input (the controller's command before
 the plant's clipping is summarized only, ``steps_clipped_pct``): ``/input/commanded`` is
 written only for a log that has one.
@@ -46,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .artifacts import FLIGHT, PLAN, check_output, read_flight, read_plan, schema_of
+from .artifacts import FLIGHT, LEARNED, PLAN, check_output, read_flight, read_learned, read_plan, schema_of
 from .errors import ConfigError
 
 FORMATS = ("mcap", "csv")
@@ -103,6 +105,8 @@ def channels(path: str | Path) -> list[tuple[str, dict, list[tuple[float, dict]]
         return _flight_channels(read_flight(path))
     if schema == PLAN:
         return _plan_channels(read_plan(path))
+    if schema == LEARNED:
+        return _learned_channels(read_learned(path))
     raise ConfigError(f"lmpc export: {path}: a {schema} has no time series to export (a flight or a plan has)")
 
 
@@ -181,6 +185,15 @@ def _plan_channels(plan) -> list:
     return [_series("/plan/state", "lmpc.State", plan.t, plan.x, sn, su),
             _series("/plan/input", "lmpc.Input", plan.t, plan.u, inn, iu),
             _series("/plan/desired", "lmpc.State", plan.desired_t, plan.desired_x, sn, su)]
+
+
+def _learned_channels(lr) -> list:
+    K, nv = lr.v_mean.shape
+    t = np.arange(K) * lr.Ts
+    names = [f"v{j}" for j in range(nv)]
+    std = np.sqrt(np.maximum(np.diagonal(lr.v_var, axis1=1, axis2=2), 0.0))
+    return [_series("/learned/disturbance", "lmpc.Disturbance", t, lr.v_mean, names),
+            _series("/learned/disturbance_std", "lmpc.Disturbance", t, std, names)]
 
 
 def write_mcap(chans: list, out: str | Path) -> dict:

@@ -115,3 +115,18 @@ def test_refuses_input_as_output_and_unknown_format(flight):
         export(flight / "flight.h5", flight / "flight.h5")
     with pytest.raises(LmpcError, match="--format"):
         export(flight / "flight.h5", flight / "x.bin", "bin")
+
+
+def test_learned_channels(tmp_path):
+    from lmpc_cli.artifacts import read_learned
+    from lmpc_cli.stages import run_learn
+    d = tmp_path
+    _lmpc("generate", CONFIG, "-o", d / "plan.h5", "-q")
+    _lmpc("fly", d / "plan.h5", "-o", d / "flight.h5", "-q")
+    run_learn(d / "flight.h5", d / "learned.h5")
+    export(d / "learned.h5", d / "learned.mcap")
+    lr = read_learned(d / "learned.h5")
+    ch = _read(d / "learned.mcap")
+    assert set(ch) == {"/learned/disturbance", "/learned/disturbance_std"}
+    for j in range(lr.v_mean.shape[1]):
+        np.testing.assert_array_equal(_col(ch["/learned/disturbance"]["msgs"], f"v{j}"), lr.v_mean[:, j])
