@@ -5,8 +5,8 @@
 #   make trials CONFIG=configs/circle.yaml TRIALS=6 OUT=runs/circle
 #   make bench                solver benchmark (figures, not pass/fail)
 #
-# The trial loop is incremental: re-running does nothing; editing CONFIG (or the
-# vehicle file next to it) reruns what depends on it. Different OUT folders are
+# The trial loop is incremental: re-running does nothing; editing CONFIG or a file it reads
+# (its vehicle file, its trajectory CSV or HDF5 file) reruns what depends on it. Different OUT folders are
 # independent, so they can run at the same time, each with make -j.
 
 SHELL := /bin/bash
@@ -19,7 +19,11 @@ STAMP := $(VENV)/.installed
 CONFIG ?= configs/circle.yaml
 TRIALS ?= 6
 OUT ?= runs/circle
-CONFIG_DEPS ?= $(wildcard $(dir $(CONFIG))flying_platform.yaml)
+# The files CONFIG reads (lmpc_cli.stages.config_inputs: model.vehicle, a trajectory file),
+# found when the loop runs (after the installation); a config it cannot read adds none (lmpc
+# generate then names the problem).
+CONFIG_DEPS ?= $(shell $(PY) -c 'import sys; from lmpc_cli.stages import config_inputs; \
+  print(" ".join(config_inputs(sys.argv[1])))' $(CONFIG) 2>/dev/null)
 LMPC_FLAGS ?= -q
 
 .PHONY: all setup test demo trials report bench clean-runs mutants FORCE
@@ -49,13 +53,14 @@ bench: $(STAMP)
 # --- the trial loop -------------------------------------------------------------------------
 TRIAL_IDS := $(shell seq 1 $(TRIALS))
 
-trials: $(OUT)/summary.json
+trials: $(OUT)/summary.json $(OUT)/trial_1/plan_fig2.png
 
-# A copy of the config (and the vehicle file) that changes only when their content does.
+# A copy of the config and of the files it reads (CONFIG_DEPS) that changes only when their
+# content does.
 $(OUT)/config.yaml: FORCE | $(STAMP)
 	@mkdir -p $(OUT)
-	@cat $(CONFIG) $(CONFIG_DEPS) > $@.tmp
-	@if cmp -s $@.tmp $@; then rm -f $@.tmp; else mv $@.tmp $@; echo "config $(CONFIG) changed: trials rerun"; fi
+	@deps="$(CONFIG_DEPS)"; cat $(CONFIG) $$deps > $@.tmp
+	@if cmp -s $@.tmp $@; then rm -f $@.tmp; else mv $@.tmp $@; echo "config $(CONFIG) (or $(or $(CONFIG_DEPS),no file it reads)) changed: trials rerun"; fi
 
 $(OUT)/trial_1/plan.h5: $(OUT)/config.yaml
 	$(LMPC) generate $(CONFIG) -o $@ $(LMPC_FLAGS)
@@ -93,6 +98,10 @@ $(eval $(FIRST_LEARN_RULE))
 
 $(foreach k,$(TRIAL_IDS),$(eval $(call TRIAL_RULES,$(k))))
 $(foreach k,$(wordlist 2,$(words $(TRIAL_IDS)),$(TRIAL_IDS)),$(eval $(call LATER_TRIAL_RULES,$(k),$(shell expr $(k) - 1))))
+
+# Fig. 2 of the paper: trial 1's plan (plan_fig2.png, with plan_xy.png and plan_inputs.png).
+$(OUT)/trial_1/plan_fig2.png: $(OUT)/trial_1/plan.h5
+	$(LMPC) plot $< -o $(OUT)/trial_1 > /dev/null
 
 $(OUT)/summary.json: $(foreach k,$(TRIAL_IDS),$(OUT)/trial_$(k)/flight.h5 $(OUT)/trial_$(k)/learned.h5)
 	$(LMPC) report $(OUT)

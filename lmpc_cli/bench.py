@@ -103,6 +103,15 @@ def _draw_states(rng: np.random.Generator, k: int, qp, feasible: Callable) -> li
     return out
 
 
+def config_setup(cfg) -> dict[str, Any]:
+    """:func:`run_bench`'s problem from an experiment config (``lmpc bench --config``): its model,
+    the online problem of its controller section (s, constraint instants, Q, R, Ts, tolerance)
+    and its basis's lambda."""
+    c = cfg.controller
+    return {"model": cfg.model, "s": c.s, "lam": cfg.basis.lam, "t_constraints": c.t_constraints,
+            "Q": c.Q, "R": c.R, "Ts": c.Ts, "tol": c.tol}
+
+
 def run_bench(model: LinearModel | None = None, *, s: int | None = None, lam: float = 5.0,
               t_constraints: Any = "gauss-radau",
               Q: np.ndarray | None = None, R: np.ndarray | None = None, n_closed: int = 100,

@@ -20,7 +20,7 @@ import typer
 from . import __version__
 from . import artifacts as art
 from . import plots
-from .bench import format_bench, run_bench
+from .bench import config_setup, format_bench, run_bench
 from .benchmarks.scaling import QUICK as SCALING_QUICK
 from .benchmarks.scaling import format_scaling, plot_scaling, scaling_bench
 from .compare import compare_markdown, run_compare
@@ -28,7 +28,7 @@ from .config import load_config, write_config_variant
 from .controllers import NAMES as CONTROLLERS
 from .controllers import summary
 from .errors import ConfigError, LmpcError, RunTimeFailure
-from .metrics import median_p99, tracking_errors
+from .metrics import (disturbance_figures, disturbance_units, display_unit, flight_state_errors, median_p99)
 from .sitl import serve
 from .solvers import SOLVERS
 from .stages import describe, run_fly, run_generate, run_learn, run_report
@@ -199,8 +199,7 @@ def fly(
     written = aborted_out if fl.status != "completed" and aborted_out is not None else out
     msg = f"wrote {written}: {fl.status}, {fl.t.size} steps"
     if fl.t.size:
-        if {"x", "y"} <= set(fl.model.state_names):
-            msg += f", RMS xy error vs plan {1e3 * tracking_errors(fl)['rms_ref_m']:.2f} mm"
+        msg += _errors_vs_plan(fl, plan)
         solve_median, solve_p99 = median_p99(fl.solve_s)
         msg += (f", solve median {1e6 * solve_median:.0f} us p99 "
                 f"{1e6 * solve_p99:.0f} us, non-converged {fl.n_nonconverged}")
@@ -215,6 +214,22 @@ def fly(
         raise typer.Exit(1)
 
 
+def _errors_vs_plan(fl, plan_path: Path) -> str:
+    """``, RMS error vs plan: xy 11.43 mm, z 3.2 mm, yaw 0.05 deg``: per state the trajectory
+    specifies (lmpc_cli.metrics.flight_state_errors), in its display unit."""
+    try:
+        errors = flight_state_errors(fl, art.read_plan(plan_path))
+    except LmpcError:
+        return ""
+    parts = []
+    for group, e in errors.items():
+        if "rms_ref" in e:
+            scale, unit = display_unit(e["unit"])
+            value = f"{scale * e['rms_ref']:.2f}" if unit == "mm" else f"{scale * e['rms_ref']:.3g}"
+            parts.append(f"{group} {value}" + (f" {unit}" if unit else ""))
+    return f", RMS error vs plan: {', '.join(parts)}" if parts else ""
+
+
 @app.command()
 def learn(
     flight: Annotated[Path, typer.Argument(help="Flight log (lmpc.flight).")],
@@ -223,8 +238,11 @@ def learn(
 ) -> None:
     """Update the trial-domain Kalman filter and fit eta_v (Section V, eqs. 29-39)."""
     lr = _run(lambda: run_learn(flight, out, prior))
-    typer.echo(f"wrote {out}: trial {lr.trial}, {lr.eta_v.shape[0]} pieces of {lr.T_v:g} s, "
-               f"max |v| {np.max(np.abs(lr.v_mean)):.3g}")
+    model = art.read_flight(flight).model
+    units = disturbance_units(lr.G, model.state_names, model.state_units)
+    figs = ", ".join(f"{v:.3g}" + (f" {u}" if u else "") + (f" ({ch})" if len(units) > 1 else "")
+                     for ch, v, u in disturbance_figures(lr.v_mean, units))
+    typer.echo(f"wrote {out}: trial {lr.trial}, {lr.eta_v.shape[0]} pieces of {lr.T_v:g} s, max |v| {figs}")
 
 
 @app.command()
@@ -266,7 +284,18 @@ def report(
 def info(artifact: Annotated[Path, typer.Argument(help="Any lmpc artifact.")]) -> None:
     """Print the key facts and checks of an artifact as JSON."""
     d = _run(lambda: describe(artifact))
-    typer.echo(json.dumps(d, indent=2, default=float))
+    typer.echo(json.dumps(d, indent=2, default=_json_value))
+
+
+def _json_value(v):
+    """numpy scalars and arrays as JSON: booleans as true/false (not 0.0), integers as integers."""
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return float(v)
 
 
 @app.command()
@@ -278,8 +307,12 @@ def bench(
     seed: Annotated[int, typer.Option(min=0)] = 0,
     s: Annotated[Optional[int], typer.Option("--s", min=1, max=30, help="Online basis size (default 12, the "
                                                                       "config default for the paper's s = 5).")] = None,
-    t_constraints: Annotated[str, typer.Option(help="Online constraint instants: gauss-radau or "
-                                                    "gauss-laguerre (the paper's).")] = "gauss-radau",
+    t_constraints: Annotated[Optional[str], typer.Option(help="Online constraint instants: gauss-radau "
+                                                              "(default) or gauss-laguerre (the paper's).")] = None,
+    config: Annotated[Optional[Path], typer.Option(
+        help="Benchmark this experiment's model and online problem (its controller section: s, "
+             "t_constraints, Q, R, Ts, tol; --s and --t-constraints override) instead of the Flying "
+             "Platform's.")] = None,
     out: Annotated[Optional[Path], typer.Option(
         "-o", "--out", help="With --scaling: also write scaling.json, scaling.md and scaling.png "
                             "into this folder.")] = None,
@@ -287,6 +320,9 @@ def bench(
 ) -> None:
     """Time GFDG against the reference solvers (closed-loop regulation and cold solves)."""
     bar = _Bar("bench", quiet or json_out)
+    if scaling and config is not None:
+        typer.echo("error: --config: not with --scaling (the scaling study is the paper's circle)", err=True)
+        raise typer.Exit(2)
     if scaling:
         res = _run(lambda: scaling_bench(seed=seed, progress=bar, **(SCALING_QUICK if quick else {})))
         bar.close()
@@ -304,8 +340,20 @@ def bench(
     if out is not None:
         typer.echo("error: --out: only with --scaling", err=True)
         raise typer.Exit(2)
-    kw = dict(n_closed=10, duration=1.0, n_cold=100) if quick else {}
-    res = _run(lambda: run_bench(seed=seed, progress=bar, s=s, t_constraints=t_constraints, **kw))
+    kw = dict(n_closed=10, duration=1.0, n_cold=100, cvxpy_cold=20, warm_modes=5) if quick else {}
+
+    def go():
+        setup = config_setup(load_config(config)) if config is not None else {}
+        if s is not None:
+            setup["s"] = s
+        if t_constraints is not None or "t_constraints" not in setup:
+            setup["t_constraints"] = t_constraints or "gauss-radau"
+        res = run_bench(seed=seed, progress=bar, **setup, **kw)
+        if config is not None:
+            res["setup"]["config"] = str(config)
+        return res
+
+    res = _run(go)
     bar.close()
     typer.echo(json.dumps(res, indent=2, default=float) if json_out else format_bench(res))
 

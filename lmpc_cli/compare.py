@@ -45,7 +45,7 @@ from .flight import FlyOptions
 from .fly import fly
 from .metrics import box_violation, median_p99, tracking_errors
 from .plots import plot_compare
-from .stages import flight_seed, run_generate, run_learn
+from .stages import flight_seed, report_errors, run_generate, run_learn
 
 Progress = Callable[[int, int], None] | None
 
@@ -142,10 +142,11 @@ def flight_stats(fl: art.Flight, plan: art.Plan, rec: Recorded | None = None) ->
                            "steps": int(fl.t.size), "nonconverged": fl.n_nonconverged}
     if fl.t.size == 0:
         return out
-    err = tracking_errors(fl, plan)
+    err = tracking_errors(fl, plan) if {"x", "y"} <= set(m.state_names) else {}
     out["rms_des_mm"] = 1e3 * err.get("rms_des_m", np.nan)
     out["max_des_mm"] = 1e3 * err.get("max_des_m", np.nan)
-    out["rms_ref_mm"] = 1e3 * err["rms_ref_m"]
+    out["rms_ref_mm"] = 1e3 * err.get("rms_ref_m", np.nan)
+    out["errors"] = report_errors(fl, plan)  # per specified state, in its display unit
     solve_median, solve_p99 = median_p99(fl.solve_s)
     out["solve_median_us"] = 1e6 * solve_median
     out["solve_p99_us"] = 1e6 * solve_p99
@@ -421,6 +422,24 @@ def compare_markdown(summary: dict) -> str:
                          f"| {_fmt(row.get('solve_median_us'), '.1f')} | {_fmt(row.get('solve_p99_us'), '.1f')} "
                          f"| {row.get('iterations_max', '-')} | {_fmt(row.get('commanded_violation'), '.3g')} "
                          f"| {_fmt(row.get('steps_clipped_pct'), '.1f')} |")
+    groups: dict[str, str] = {}
+    for r in summary["controllers"].values():
+        for row in r["trials"]:
+            for g, e in row.get("errors", {}).items():
+                groups.setdefault(g, e["unit"])
+    if groups:
+        lines += ["", "## Tracking error per state", "", "Against the desired trajectory over the task "
+                  "(xy: the distance in the plane).", "",
+                  "| controller | trial " + "".join(f"| {g} RMS ({u}) | {g} max ({u}) " for g, u in groups.items())
+                  + "|", "|---|---" + "|---|---" * len(groups) + "|"]
+        for name, r in summary["controllers"].items():
+            for row in r["trials"]:
+                cells = []
+                for g, u in groups.items():
+                    e = row.get("errors", {}).get(g, {})
+                    spec = ".2f" if u == "mm" else ".3g"
+                    cells += [_fmt(e.get("rms"), spec), _fmt(e.get("max"), spec)]
+                lines.append(f"| {name} | {row['trial']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

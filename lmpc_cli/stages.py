@@ -18,14 +18,14 @@ from typing import Callable
 import numpy as np
 
 from . import artifacts as art
-from . import learn
+from . import learn, safe_yaml
 from .artifacts import trial_dirs
 from .config import ExperimentConfig, load_config, load_config_text
 from .errors import ArtifactError, ConfigError, LmpcError
 from .flight import FlyOptions, parse_hold
 from .fly import fly
 from .generate import generate, plan_intervals, sample_plan
-from .metrics import median_p99, tracking_errors
+from .metrics import display_unit, flight_state_errors, median_p99, tracking_errors
 from .models import discretize
 from .plots import plot_report
 from .problem import dynamics_matrices
@@ -358,17 +358,19 @@ def run_report(run_dir: str | Path, pdf: bool = False, trials: int | None = None
                                                   "not flown yet)"})
             continue
         plan = art.read_plan(ppath)
-        err = tracking_errors(fl, plan)
+        names = plan.model.state_names
+        err = tracking_errors(fl, plan) if {"x", "y"} <= set(names) else {}
         solve_median, solve_p99 = median_p99(fl.solve_s)
         rows.append({
             "trial": k, "status": fl.status,
             "rms_xy_mm": 1e3 * err.get("rms_des_m", np.nan), "max_xy_mm": 1e3 * err.get("max_des_m", np.nan),
-            "rms_xy_vs_plan_mm": 1e3 * err["rms_ref_m"],
+            "rms_xy_vs_plan_mm": 1e3 * err.get("rms_ref_m", np.nan),
             "solve_median_us": 1e6 * solve_median,
             "solve_p99_us": 1e6 * solve_p99,
             "step_median_us": 1e6 * float(np.median(fl.step_s)),
             "nonconverged": fl.n_nonconverged,
             "plan_fit_rms_xy_mm": 1e3 * float(plan.stats.get("rms_xy_task_m", np.nan)),
+            "errors": report_errors(fl, plan),
         })
     if not rows:
         raise ConfigError(f"{run_dir}: no completed trial with its plan in any trial folder"
@@ -379,7 +381,13 @@ def run_report(run_dir: str | Path, pdf: bool = False, trials: int | None = None
     if ignored:
         summary["ignored"] = ignored
     if len(rows) > 1:
-        summary["ratio_last_to_first_rms"] = rows[-1]["rms_xy_mm"] / rows[0]["rms_xy_mm"]
+        if np.isfinite(rows[0]["rms_xy_mm"]):  # the paper's figure: xy (a model with x and y)
+            summary["ratio_last_to_first_rms"] = rows[-1]["rms_xy_mm"] / rows[0]["rms_xy_mm"]
+        first, last = rows[0]["errors"], rows[-1]["errors"]
+        summary["ratio_last_to_first_rms_by_state"] = {
+            g: last[g]["rms"] / first[g]["rms"] for g in first
+            if g in last and first[g].get("rms") is not None and last[g].get("rms") is not None
+            and first[g]["rms"] > 0}
     art.write_text_atomic(run_dir / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
     art.write_text_atomic(run_dir / "summary.md", summary_markdown(summary))
     if not missing and not ignored:
@@ -394,6 +402,27 @@ def run_report(run_dir: str | Path, pdf: bool = False, trials: int | None = None
                 (d / name).symlink_to((run_dir / f"trial_{r['trial']}" / name).resolve())
         summary["figures"] = [str(p) for p in plot_report(Path(tmp), run_dir, pdf=pdf)]
     return summary
+
+
+def report_errors(fl: art.Flight, plan: art.Plan) -> dict:
+    """A trial's tracking error per specified state (group), in its display unit
+    (:func:`lmpc_cli.metrics.flight_state_errors`, :func:`lmpc_cli.metrics.display_unit`): per
+    group ``unit``, ``rms``, ``max`` (against the desired trajectory over the task; None when it
+    has no sample there), ``rms_vs_plan``, ``max_vs_plan`` (against the plan, the whole flight)
+    and ``plan_fit_rms`` (the plan's own distance from the desired trajectory over the task)."""
+    fit = dict(zip(str(plan.stats.get("rms_fit_states", "")).split(","),
+                   np.atleast_1d(np.asarray(plan.stats.get("rms_fit", []), dtype=float)).tolist()))
+    out = {}
+    for group, e in flight_state_errors(fl, plan).items():
+        scale, unit = display_unit(e["unit"])
+        f = plan.stats.get("rms_xy_task_m") if group == "xy" else fit.get(group)
+        out[group] = {"unit": unit,
+                      "rms": scale * e["rms_des"] if "rms_des" in e else None,
+                      "max": scale * e["max_des"] if "max_des" in e else None,
+                      "rms_vs_plan": scale * e["rms_ref"] if "rms_ref" in e else None,
+                      "max_vs_plan": scale * e["max_ref"] if "max_ref" in e else None,
+                      "plan_fit_rms": scale * float(f) if f is not None else None}
+    return out
 
 
 def current_loop(trials: list[tuple[int, Path]]) -> tuple[list[tuple[int, Path]], list[dict]]:
@@ -429,18 +458,62 @@ def current_loop(trials: list[tuple[int, Path]]) -> tuple[list[tuple[int, Path]]
     return trials, []
 
 
+def _cell(v, spec: str = ".2f") -> str:
+    """A table cell: ``-`` for a missing or non-finite figure."""
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    return format(v, spec)
+
+
+def _error_cell(v, unit: str) -> str:
+    """An error in its display unit: two decimals in mm (as the xy columns), three digits else."""
+    return _cell(v, ".2f" if unit == "mm" else ".3g")
+
+
 def summary_markdown(summary: dict) -> str:
-    """The per-trial table of a run as markdown."""
-    lines = [f"# Trial loop: {summary['run']}", "",
-             "| trial | RMS xy error (mm) | max xy error (mm) | RMS vs plan (mm) | solve median (us) "
-             "| solve p99 (us) | step median (us) | non-converged | status |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in summary["trials"]:
-        lines.append(f"| {r['trial']} | {r['rms_xy_mm']:.2f} | {r['max_xy_mm']:.2f} | {r['rms_xy_vs_plan_mm']:.2f} "
-                     f"| {r['solve_median_us']:.1f} | {r['solve_p99_us']:.1f} | {r['step_median_us']:.1f} "
-                     f"| {r['nonconverged']} | {r['status']} |")
+    """The per-trial tables of a run as markdown: the trial table (xy columns when the model
+    has x and y) and the tracking error per specified state (group)."""
+    rows = summary["trials"]
+    has_xy = any(np.isfinite(r.get("rms_xy_mm", np.nan)) for r in rows)
+    lines = [f"# Trial loop: {summary['run']}", ""]
+    if has_xy:
+        lines += ["| trial | RMS xy error (mm) | max xy error (mm) | RMS vs plan (mm) | solve median (us) "
+                  "| solve p99 (us) | step median (us) | non-converged | status |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['trial']} | {r['rms_xy_mm']:.2f} | {r['max_xy_mm']:.2f} "
+                         f"| {r['rms_xy_vs_plan_mm']:.2f} "
+                         f"| {r['solve_median_us']:.1f} | {r['solve_p99_us']:.1f} | {r['step_median_us']:.1f} "
+                         f"| {r['nonconverged']} | {r['status']} |")
+    else:
+        lines += ["| trial | solve median (us) | solve p99 (us) | step median (us) | non-converged | status |",
+                  "|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['trial']} | {r['solve_median_us']:.1f} | {r['solve_p99_us']:.1f} "
+                         f"| {r['step_median_us']:.1f} | {r['nonconverged']} | {r['status']} |")
     if "ratio_last_to_first_rms" in summary:
         lines += ["", f"RMS error of the last trial / first trial: {summary['ratio_last_to_first_rms']:.3f}"]
+    groups: dict[str, str] = {}
+    for r in rows:
+        for g, e in r.get("errors", {}).items():
+            groups.setdefault(g, e["unit"])
+    if groups:
+        head = "".join(f"| {g} RMS ({u}) | {g} max ({u}) | {g} RMS vs plan ({u}) " for g, u in groups.items())
+        lines += ["", "## Tracking error per state", "",
+                  "Against the desired trajectory over the task (lead-in and lead-out excluded); vs plan: "
+                  "against the plan over the whole flight. xy: the distance in the plane.", "",
+                  "| trial " + head + "|", "|---" * (1 + 3 * len(groups)) + "|"]
+        for r in rows:
+            cells = []
+            for g, u in groups.items():
+                e = r.get("errors", {}).get(g, {})
+                cells += [_error_cell(e.get("rms"), u), _error_cell(e.get("max"), u),
+                          _error_cell(e.get("rms_vs_plan"), u)]
+            lines.append(f"| {r['trial']} | " + " | ".join(cells) + " |")
+        ratios = summary.get("ratio_last_to_first_rms_by_state", {})
+        if ratios:
+            lines += ["", "RMS error of the last trial / first trial, per state: "
+                      + ", ".join(f"{g} {v:.3f}" for g, v in ratios.items())]
     incomplete = summary.get("incomplete", [])
     if incomplete:
         lines += [""] + [f"trial {r['trial']}: not in the table: {r['reason']}" for r in incomplete]
@@ -448,6 +521,32 @@ def summary_markdown(summary: dict) -> str:
     if ignored:
         lines += ["", "Ignored: " + "; ".join(f"trial_{r['trial']}/ {r['reason']}" for r in ignored)]
     return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------- inputs
+
+
+def config_inputs(config: str | Path) -> list[str]:
+    """The files a config reads besides itself: its vehicle file (``model.vehicle``) and its
+    trajectory file (``trajectory: {kind: file}``), in that order, relative to the current folder
+    when inside it (``make trials`` depends on each: ``CONFIG_DEPS``). The config is validated
+    first (a ConfigError naming the field)."""
+    config = Path(config)
+    cfg = load_config(config)
+    raw = safe_yaml.load(config.read_text(), str(config))
+    found: list[Path] = []
+    vehicle = raw.get("model", {}).get("vehicle") if isinstance(raw.get("model"), dict) else None
+    if isinstance(vehicle, str) and vehicle:
+        p = Path(vehicle)
+        found.append(p if p.is_absolute() else config.parent / p)
+    if cfg.trajectory.path is not None:
+        found.append(Path(cfg.trajectory.path))
+    here = Path.cwd().resolve()
+    out = []
+    for p in found:
+        a = Path(os.path.abspath(p))
+        out.append(str(a.relative_to(here)) if a.is_relative_to(here) else str(a))
+    return list(dict.fromkeys(out))
 
 
 # ----------------------------------------------------------------------------- info

@@ -233,7 +233,7 @@ def test_plot_flight_without_plan(fp_files, tmp_path):
 def test_plot_report_two_trials(tmp_path):
     run = make_run(tmp_path / "run", 2)
     paths = plots.plot_report(run)
-    assert [p.name for p in paths] == ["fig4_paths.png", "error_per_trial.png"]
+    assert [p.name for p in paths] == ["fig4_paths.png", "fig4_states.png", "error_per_trial.png"]
     assert all(p.parent == run for p in paths)
     for p in paths:
         assert_png(p)
@@ -410,6 +410,6 @@ def test_aborted_short_flight_still_plots(tmp_path):
     run = make_run(tmp_path / "run", 2)
     short.replace(run / "trial_2/flight.h5")
     paths = plots.plot_report(run)
-    assert [p.name for p in paths] == ["fig4_paths.png", "error_per_trial.png"]
+    assert [p.name for p in paths] == ["fig4_paths.png", "fig4_states.png", "error_per_trial.png"]
     for p in paths:
         assert_png(p)
