@@ -48,8 +48,9 @@ from .learn import disturbance_at
 from .problem import dynamics_matrices
 from .trajectories import Desired
 
-#: largest lambda N_pred T: e^{-lambda t} over the window stays above the smallest double (e^-700)
-LAMBDA_W_MAX = 700.0
+#: the Laguerre polynomials of 2 lambda t (degree s - 1) must stay below 1e300 over the window, or
+#: the basis overflows (lambda of 1e76 1/s): (s - 1) log10(2 lambda N_pred T) <= this
+POLY_DIGITS_MAX = 300.0
 
 #: calls of ``progress`` per generation, at most (plus one after the last interval)
 PROGRESS_STEPS = 200
@@ -92,10 +93,11 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     offsets = np.array([i for i in model.offset_states() if spec[i]], dtype=int)
 
     W = N_pred * T
-    if not lam * W <= LAMBDA_W_MAX:
+    if (s - 1) * math.log10(max(2.0 * lam * W, 1.0)) > POLY_DIGITS_MAX:
         raise ConfigError(f"basis.lambda: {lam:g} 1/s is too fast for the window N_pred T = {W:g} s (lambda N_pred T "
-                          f"= {lam * W:.3g} > {LAMBDA_W_MAX:g}): its Laguerre functions vanish (underflow) within it; "
-                          "lower basis.lambda (the paper: 5 1/s for a 1.25 s window)")
+                          f"= {lam * W:.3g}): its {s} Laguerre functions cannot be evaluated over it (the polynomials "
+                          f"of 2 lambda t reach 1e{POLY_DIGITS_MAX:.0f}); lower basis.lambda (the paper: 5 1/s for a "
+                          "1.25 s window)")
     J = basis.gramian(s, lam, W, gen.beta)
     A_x, B_u, G_v = dynamics_matrices(model, s, lam)
     S_u = -np.linalg.solve(A_x, B_u)

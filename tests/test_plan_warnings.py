@@ -108,3 +108,14 @@ def test_a_slow_lambda_is_named_as_the_cause_without_a_solver_warning(tmp_path):
     assert msg.startswith("basis.lambda: 0.004 1/s is too slow for the window N_pred T = 1.25 s"), msg
     assert "basis.s" in msg and "generation.beta" not in msg and "\n" not in msg
     assert not [w for w in caught if issubclass(w.category, UserWarning)], [str(w.message) for w in caught]
+
+
+def test_a_lambda_too_fast_to_evaluate_is_named_not_an_internal_error(tmp_path):
+    from lmpc_cli.errors import ConfigError
+
+    cfg = load_config(write_config(tmp_path, CONFIGS / "circle.yaml", basis={"lambda": 7.2e76}, trajectory=SHORT))
+    with pytest.raises(ConfigError, match=r"^basis\.lambda: 7\.2e\+76 1/s is too fast for the window"):
+        generate(cfg)
+    # an absurd window is a warning, not this error (lambda N_pred T = 5000: the basis still evaluates)
+    w = _warnings(write_config(tmp_path, CONFIGS / "circle.yaml", generation={"T": 40.0}))
+    assert w[0] == "generation.T: one interval (40 s) is longer than the task (6 s)"
