@@ -111,7 +111,7 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
                 progress: Callable[[int, int], None] | None = None, *, handshake_timeout_s: float = 3.0,
                 prestream_s: float = 1.2, ack_timeout_s: float = 0.5, lock_states: int = 5,
                 safe_mode: str = "land", start_tolerance_m: float = 0.5, heartbeat_s: float = 0.5,
-                vehicle_heartbeat_timeout_s: float = 3.0, safe_mode_ack_s: float = 0.2,
+                vehicle_heartbeat_timeout_s: float = 3.0, safe_mode_ack_s: float = 0.1,
                 vehicle: mv.MavlinkVehicle | None = None, controller=None,
                 clock: Callable[[], float] = time.perf_counter,
                 sleep: Callable[[float], None] = time.sleep) -> Flight:
