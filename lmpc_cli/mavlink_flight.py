@@ -303,6 +303,7 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
         "packets_received": int(link_stats["received"].get("odometry", 0)),
         "packets_dropped": int(sum(link_stats["dropped"].values())),
         "packets_superseded": int(link_stats["superseded"]),
+        "packets_missing": int(link_stats["missing"]),
         "commands_sent": int(link_stats["sent"].get("setpoint", 0)),
         "heartbeats_sent": int(link_stats["sent"].get("heartbeat", 0)),
         "heartbeats_received": int(link_stats["received"].get("heartbeat", 0)),

@@ -351,6 +351,7 @@ class MavlinkVehicle:
         self.sent: Counter = Counter()
         self.send_errors = 0
         self.superseded = 0
+        self.missing = 0  # gaps in the vehicle's state stamps, in periods
         self.latest: VehicleState | None = None
         self.latest_time = -math.inf
         self.heartbeat_time = -math.inf  # when the vehicle's newest heartbeat was read
@@ -458,6 +459,8 @@ class MavlinkVehicle:
         if stamp <= self._stamp:
             self.dropped["out_of_order"] += 1
             return None
+        if math.isfinite(self._stamp):  # states the vehicle sent every Ts that never arrived
+            self.missing += max(0, int(round((stamp - self._stamp) / self.Ts)) - 1)
         self._stamp = stamp
         yaw_near = self.latest.x[8] if self.latest is not None else 0.0
         x = state_from_ned(p, v, q, yaw_near, vframe)
@@ -496,7 +499,8 @@ class MavlinkVehicle:
 
     def stats(self) -> dict:
         return {"received": dict(self.received), "dropped": dict(self.dropped), "sent": dict(self.sent),
-                "superseded": int(self.superseded), "send_errors": int(self.send_errors)}
+                "superseded": int(self.superseded), "missing": int(self.missing),
+                "send_errors": int(self.send_errors)}
 
     def close(self) -> None:
         self.sock.close()
