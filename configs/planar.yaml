@@ -1,9 +1,9 @@
 # A planar model, written from docs/config.md: a double integrator in x and y (a puck on an air
 # table, or a vehicle commanded in acceleration), at most 2 m/s^2 on each axis. States x, y (m),
-# vx, vy (m/s); inputs ax, ay (m/s^2). The trajectory file gives x and y: a figure eight 0.4 m
-# wide in 6 s (data/planar_path.csv); the built-in shapes need a z state, so kind: file. The
-# simulated plant is the model itself with measurement noise and a constant disturbing
-# acceleration (0.15, -0.1) m/s^2, which the trials learn.
+# vx, vy (m/s); inputs ax, ay (m/s^2). The trajectory file gives x, y, vx and vy: a figure eight
+# 0.4 m wide in 8 s, starting and ending at rest (data/planar_path.csv); the built-in shapes need
+# a z state, so kind: file. The simulated plant is the model itself with measurement noise and
+# a constant disturbing acceleration (0.15, -0.1) m/s^2, which the trials learn.
 #   make trials CONFIG=configs/planar.yaml TRIALS=3 OUT=runs/planar
 name: planar
 model:
@@ -26,7 +26,7 @@ controller:
 generation:
   T: 0.05                       # s
   N_pred: 25
-  Q_bar: {x: 1.0e+4, y: 1.0e+4}
+  Q_bar: {x: 1.0e+4, y: 1.0e+4, vx: 1.0e+2, vy: 1.0e+2}
   R_bar: 1.0e-4
   beta: 4.0
 trajectory:
