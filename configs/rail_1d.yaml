@@ -1,8 +1,9 @@
 # A user's 1-D model, written from docs/config.md: a cart of 1.5 kg on a rail with viscous
 # friction 0.6 N s/m, pushed by a force F of at most 3 N. States x (m) and vx (m/s):
 # dx/dt = vx, dvx/dt = -0.4 vx + F / 1.5. The trajectory file gives x and vx: out 0.3 m and
-# back in 4 s, x = 0.15 (1 - cos(2 pi t / 4)) (data/rail_1d_path.csv). The simulated cart is the model itself with measurement noise
-# and a constant drag of 0.3 m/s^2 against +x (a force of 0.45 N), which the trials learn.
+# back in 4 s, x = 0.15 (1 - cos(2 pi t / 4)) (data/rail_1d_path.csv). The simulated cart is the
+# model itself with measurement noise and a constant drag of 0.3 m/s^2 against +x (a force of
+# 0.45 N), which the trials learn.
 #   make trials CONFIG=configs/rail_1d.yaml TRIALS=3 OUT=runs/rail_1d
 name: rail_1d
 model:
