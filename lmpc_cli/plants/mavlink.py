@@ -285,7 +285,8 @@ def attitude_setpoint_from(msg) -> tuple[float, float, float, float, float]:
 
 def parse_url(url: str) -> tuple[str, int, int, int]:
     """``mavlink://HOST:PORT[?sysid=S&compid=C]`` -> (host, port, sysid, compid); an empty HOST
-    (``mavlink://:14540``) listens on PORT for the vehicle instead. ConfigError otherwise."""
+    (``mavlink://:14540``) listens on PORT (all interfaces) for the vehicle instead, and
+    ``?listen=1`` listens on HOST:PORT (host returned as ``@HOST``). ConfigError otherwise."""
     try:
         parts = urlsplit(str(url))
         port = parts.port
@@ -305,7 +306,13 @@ def parse_url(url: str) -> tuple[str, int, int, int]:
         if not 1 <= v <= 255:
             raise ConfigError(f"--plant: {key} must be in 1..255, got {v}")
         ids.append(v)
-    return parts.hostname or "", port, ids[0], ids[1]
+    listen = query.get("listen", ["0"])[-1]
+    if listen not in ("0", "1"):
+        raise ConfigError(f"--plant: listen must be 0 or 1, got {listen!r}")
+    host = parts.hostname or ""
+    if listen == "1" and host:
+        host = "@" + host
+    return host, port, ids[0], ids[1]
 
 
 @dataclasses.dataclass
@@ -332,7 +339,10 @@ class MavlinkVehicle:
         self.codec = Codec(OWN_SYSTEM, OWN_COMPONENT)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            if host:
+            if host.startswith("@"):
+                self.address = None  # learnt from the vehicle's first heartbeat
+                self.sock.bind((host[1:], port))
+            elif host:
                 try:
                     addr = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
                 except socket.gaierror as exc:
