@@ -169,11 +169,13 @@ def _flight_channels(fl) -> list:
                 [(t_end, {"timestamp": _stamp(t_end), **summary})]))
     info = {"timestamp": _stamp(0.0), "status": fl.status, "status_reason": fl.status_reason, "plant": fl.plant,
             "controller": fl.controller, "solver": fl.solver, "seed": int(fl.seed), "trial": int(fl.trial),
-            "plan_sha256": fl.plan_sha256, "config_yaml": fl.config_yaml}
+            "plan_sha256": fl.plan_sha256, "config_yaml": fl.config_yaml,
+            "extra": {k: v for k, v in sorted(fl.extra.items()) if isinstance(v, str)}}  # acks, link_stats (JSON)
     t0 = float(t[0]) if len(t) else 0.0
     info["timestamp"] = _stamp(t0)
     out.append(("/flight", {"title": "lmpc.FlightInfo", "type": "object",
-                            "properties": {k: {"type": "integer" if k in ("seed", "trial") else "string"}
+                            "properties": {k: {"type": "integer" if k in ("seed", "trial") else
+                                               "object" if k == "extra" else "string"}
                                            for k in info if k != "timestamp"}}, [(t0, info)]))
     return out
 
