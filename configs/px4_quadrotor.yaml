@@ -38,6 +38,9 @@ safety:
   box_min: [-2.0, -2.0, -1.0]   # m, around the local origin where offboard starts
   box_max: [2.0, 2.0, 1.0]
   max_tilt: 0.6                 # rad
+  # 5 ticks (50 ms) without a state end the flight: at 5 % loss, 3 in a row would happen once
+  # in ~8000 ticks (a flight in ten), 5 in a row once in ~3 million
+  state_timeout_periods: 5
 simulation:
   tau_roll: 0.22      # s, the true inner loop (the model says 0.20)
   tau_pitch: 0.18
