@@ -40,9 +40,9 @@ LAYERS: list[tuple[str, int]] = [
     ("lmpc_cli.track", 6), ("lmpc_cli.controllers", 6), ("lmpc_cli.controllers.*", 6),
     ("lmpc_cli.codegen", 6), ("lmpc_cli.codegen.*", 6),
     # 7 flight: one step, the offline and the real-time loop
-    ("lmpc_cli.flight", 7), ("lmpc_cli.fly", 7), ("lmpc_cli.realtime", 7),
+    ("lmpc_cli.flight", 7), ("lmpc_cli.fly", 7), ("lmpc_cli.realtime", 7), ("lmpc_cli.mavlink_flight", 7),
     # 8 application: stages, studies, plots, the command line
-    ("lmpc_cli.sitl", 8), ("lmpc_cli.stages", 8), ("lmpc_cli.compare", 8), ("lmpc_cli.bench", 8),
+    ("lmpc_cli.sitl", 8), ("lmpc_cli.sitl_mavlink", 8), ("lmpc_cli.export", 8), ("lmpc_cli.stages", 8), ("lmpc_cli.compare", 8), ("lmpc_cli.bench", 8),
     ("lmpc_cli.plots", 8), ("lmpc_cli.plots.*", 8),
     ("lmpc_cli.sweep", 8), ("lmpc_cli.benchmarks", 8), ("lmpc_cli.benchmarks.*", 8), ("lmpc_cli.cli", 9), ("lmpc_cli.__main__", 9),
 ]

@@ -78,7 +78,7 @@ def test_the_artifacts_record_the_point_mass(trials):
 
 def test_an_unknown_kind_lists_the_registry(monkeypatch):
     with pytest.raises(ConfigError, match=r"model\.kind: expected one of 'flying_platform', 'linear', "
-                                          r"'point_mass', got 'hovercraft'"):
+                                          r"'point_mass', 'px4_quadrotor', got 'hovercraft'"):
         load_config_text("model: {kind: hovercraft}\ntrajectory: {kind: circle}\n")
     # a registry entry is all a vehicle needs: the config then takes the new kind
     monkeypatch.setitem(vehicles.VEHICLES, "hovercraft", point_mass.VEHICLE)
