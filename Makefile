@@ -104,10 +104,10 @@ $(OUT)/trial_1/plan_fig2.png: $(OUT)/trial_1/plan.h5
 	$(LMPC) plot $< -o $(OUT)/trial_1 > /dev/null
 
 $(OUT)/summary.json: $(foreach k,$(TRIAL_IDS),$(OUT)/trial_$(k)/flight.h5 $(OUT)/trial_$(k)/learned.h5)
-	$(LMPC) report $(OUT)
+	$(LMPC) report $(OUT) --trials $(TRIALS)
 
 report: $(STAMP)
-	$(LMPC) report $(OUT)
+	$(LMPC) report $(OUT) --trials $(TRIALS)
 
 clean-runs:
 	rm -rf runs

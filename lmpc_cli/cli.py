@@ -28,7 +28,8 @@ from .config import load_config, write_config_variant
 from .controllers import NAMES as CONTROLLERS
 from .controllers import summary
 from .errors import ConfigError, LmpcError, RunTimeFailure
-from .metrics import (disturbance_figures, disturbance_units, display_unit, flight_state_errors, median_p99)
+from .metrics import (disturbance_figures, disturbance_units, display_unit, flight_state_errors, median_p99,
+                      state_units_of)
 from .sitl import serve
 from .solvers import SOLVERS
 from .stages import describe, run_fly, run_generate, run_learn, run_report
@@ -160,7 +161,24 @@ def generate(
            f"dynamics residual {st['dynamics_residual']:.1e}, generation {st['generation_time_s']:.2f} s")
     if "rms_xy_task_m" in st:
         msg += f", fit RMS xy {1e3 * st['rms_xy_task_m']:.3f} mm (max {1e3 * st['max_xy_task_m']:.3f} mm)"
+    else:  # a model without x, y: the fit of each specified state, in its unit
+        msg += _fit_figures(plan)
     typer.echo(msg)
+
+
+def _fit_figures(plan: art.Plan) -> str:
+    """``, fit RMS p 0.12 mm, v 3.4 mm/s`` from a plan's ``rms_fit`` (per specified state, SI)."""
+    names = [n for n in str(plan.stats.get("rms_fit_states", "")).split(",") if n]
+    rms = np.atleast_1d(np.asarray(plan.stats.get("rms_fit", []), dtype=float))
+    if not names or rms.size != len(names):
+        return ""
+    model = plan.model
+    units = dict(zip(model.state_names, state_units_of(model.state_names, model.state_units)))
+    parts = []
+    for name, r in zip(names, rms):
+        scale, unit = display_unit(units.get(name, ""))
+        parts.append(f"{name} {scale * r:.3g}{' ' + unit if unit else ''}")
+    return ", fit RMS " + ", ".join(parts)
 
 
 @app.command()
@@ -272,9 +290,12 @@ def plot(
 def report(
     run_dir: Annotated[Path, typer.Argument(help="Trial-loop folder with trial_K/ subfolders.")],
     pdf: Annotated[bool, typer.Option(help="Also write PDF files.")] = False,
+    trials: Annotated[Optional[int], typer.Option(
+        min=1, help="Only trials 1..N (make trials passes its TRIALS): later trial folders of an "
+                    "earlier, longer loop are listed as ignored.")] = None,
 ) -> None:
     """Summarize a trial loop: summary.json, summary.md, Figure 4 analogue and error per trial."""
-    summary = _run(lambda: run_report(run_dir, pdf=pdf))
+    summary = _run(lambda: run_report(run_dir, pdf=pdf, trials=trials))
     typer.echo((run_dir / "summary.md").read_text())
     for p in summary["figures"]:
         typer.echo(p)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from lmpc_cli import artifacts as art
 from lmpc_cli import metrics, stages
 from lmpc_cli.cli import app
 from lmpc_cli.config import load_config
@@ -242,3 +243,41 @@ def test_compare_for_a_model_without_x_y(tmp_path):
     assert [Path(p).name for p in d["figures"]] == ["compare_states.png"]
     md = (tmp_path / "cmp/compare.md").read_text()
     assert "| controller | trial | x RMS (mm) | x max (mm) |" in md
+
+
+def test_generate_prints_the_fit_of_each_specified_state_for_a_model_without_x_y(tmp_path):
+    """lmpc generate's line names each specified state's fit in its unit when there is no xy pair:
+    the figure equals the RMS of plan.x - desired_x over the task, computed here."""
+    cfg = _rail(tmp_path)
+    out = tmp_path / "plan.h5"
+    r = run("generate", cfg, "-o", out, "-q")
+    assert r.exit_code == 0, r.output
+    plan = art.read_plan(out)
+    t0, t1 = plan.stats["t_task_start"], plan.stats["t_task_end"]
+    task = (plan.t >= t0 - 1e-9) & (plan.t <= t1 + 1e-9)
+    ix = plan.model.state_names.index("x")
+    rms_mm = 1e3 * np.sqrt(np.mean((plan.x[task, ix] - plan.desired_x[task, ix]) ** 2))
+    m = re.search(r"fit RMS x ([0-9.e+-]+) mm", r.output)
+    assert m, r.output
+    assert float(m.group(1)) == pytest.approx(rms_mm, rel=5e-3) and "fit RMS xy" not in r.output
+
+
+def test_report_trials_lists_only_the_first_n(tmp_path):
+    """lmpc report --trials N (make trials passes TRIALS): trials beyond N of an earlier, longer
+    loop with the same config are listed as ignored, not tabled."""
+    cfg = _rail(tmp_path, duration=0.6)
+    out = tmp_path / "loop"
+    prev = None
+    for k in (1, 2, 3):
+        d = out / f"trial_{k}"
+        assert run("generate", cfg, "-o", d / "plan.h5", "-q", *(["--disturbance", prev] if prev else [])).exit_code == 0
+        assert run("fly", d / "plan.h5", "-o", d / "flight.h5", "--trial", k, "-q").exit_code == 0
+        assert run("learn", d / "flight.h5", "-o", d / "learned.h5",
+                   *(["--prior", prev] if prev else [])).exit_code == 0
+        prev = d / "learned.h5"
+    r = run("report", out, "--trials", 2)
+    assert r.exit_code == 0, r.output
+    s = json.loads((out / "summary.json").read_text())
+    assert [t["trial"] for t in s["trials"]] == [1, 2]
+    assert [i["trial"] for i in s.get("ignored", [])] == [3]
+    assert run("report", out, "--trials", 0).exit_code == 2
