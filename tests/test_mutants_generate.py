@@ -470,13 +470,20 @@ def test_solve_interval_is_the_exact_box_qp_optimum(monkeypatch):
         if v0 < 0:
             assert len(calls) == 1  # one KKT solve, no QP solver
     assert n_active >= 8 and n_small >= 2
-    # a box wide enough: the KKT solution, one solve
+    # a box wide enough, or met with equality by the KKT solution: that solution, one KKT solve
+    # and no QP solver
+    import cvxpy
+
+    monkeypatch.setattr(cvxpy.Problem, "solve", lambda *a, **k: pytest.fail("QP solver called"))
     H, f, C, d, F, lb, ub = next(_random_qps())
-    calls.clear()
-    e = gen._solve_interval(H, f, C, d, F, lb - 100.0, ub + 100.0)
-    np.testing.assert_allclose(e, np.linalg.solve(np.block([[H, C.T], [C, np.zeros((1, 1))]]), np.r_[-f, d])[:5],
-                               rtol=1e-12)
-    assert len(calls) == 1
+    e0 = np.linalg.solve(np.block([[H, C.T], [C, np.zeros((1, 1))]]), np.r_[-f, d])[:5]
+    w0 = F @ e0
+    for lo, hi in ((lb - 100.0, ub + 100.0), (np.r_[w0[0], lb[1:] - 100], np.r_[w0[0] + 1, ub[1:] + 100]),
+                   (np.r_[w0[0] - 1, lb[1:] - 100], np.r_[w0[0], ub[1:] + 100])):
+        calls.clear()
+        e = gen._solve_interval(H, f, C, d, F, lo, hi)
+        np.testing.assert_allclose(e, e0, rtol=1e-12)
+        assert len(calls) == 1
 
 
 def test_solve_interval_inconsistent_equalities_give_none():
