@@ -460,3 +460,20 @@ def test_compiled_entry_converts_arrays_it_refuses(solvers, monkeypatch):
     a3 = loops.solve(odd, warm=None)
     assert len(n_refused) == 3
     _same(a3, b, qp)
+
+
+@pytest.mark.parametrize("field", ["b_dyn", "b_0", "lb", "ub", "eta_x_ref", "eta_u_ref"])
+def test_loop_kernel_refuses_each_wrong_length_and_non_finite_bound(solvers, field):
+    """Each stage vector checked alone: one too short is a ConfigError (not an IndexError or a
+    result); a NaN in one bound alone (lb or ub) is a RunTimeFailure."""
+    qp, ref, loops = solvers
+    d = _data(qp, [0.1, 0.0])
+    vals = {k: np.array(getattr(d, k), dtype=float) for k in ("b_dyn", "b_0", "lb", "ub", "eta_x_ref", "eta_u_ref")}
+    vals[field] = vals[field][:-1]
+    with pytest.raises(ConfigError, match="^solver gfdg: stage data of shapes"):
+        loops.solve(problem.StageData(**vals))
+    if field in ("lb", "ub"):
+        vals[field] = np.array(getattr(d, field), dtype=float)
+        vals[field][1] = np.nan
+        with pytest.raises(RunTimeFailure, match="^solver gfdg: the stage data are not finite"):
+            loops.solve(problem.StageData(**vals))
