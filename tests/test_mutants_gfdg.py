@@ -477,3 +477,25 @@ def test_loop_kernel_refuses_each_wrong_length_and_non_finite_bound(solvers, fie
         vals[field][1] = np.nan
         with pytest.raises(RunTimeFailure, match="^solver gfdg: the stage data are not finite"):
             loops.solve(problem.StageData(**vals))
+
+
+def test_shift_warm_against_its_formula_for_two_sampling_times():
+    """warm="shift": y+ = L^-1 A_eq T H^-1 A_eq^T y, T = diag(I_n kron S, F (I_m kron S) F^-1),
+    S = basis.shift(s, lambda, dt), H = diag(H_x, h_w), L = A_eq H^-1 A_eq^T, written out here;
+    two sampling times in turn, each with its own matrix (the cache is keyed by dt)."""
+    import scipy.linalg
+
+    from lmpc_cli import basis
+
+    qp = problem.build(_model(), problem.make_basis(4, 3.0), np.array([[5.0, 1.5], [1.5, 1.0]]), [[0.3]])
+    s = gfdg.GFDGSolver(qp, backend="numpy", warm="shift")
+    H = scipy.linalg.block_diag(qp.Hx, np.diag(qp.hw))
+    Hi = np.linalg.inv(H)
+    L = qp.Aeq @ Hi @ qp.Aeq.T
+    y = np.random.default_rng(9).standard_normal(qp.Aeq.shape[0])
+    for dt in (0.01, 0.05, 0.01, 0.05):
+        S = basis.shift(qp.s, qp.basis.lam, dt)
+        T = scipy.linalg.block_diag(np.kron(np.eye(qp.n), S), qp.F @ np.kron(np.eye(qp.m), S) @ qp.Finv)
+        want = np.linalg.solve(L, qp.Aeq @ T @ Hi @ qp.Aeq.T @ y)
+        np.testing.assert_allclose(s.shift_warm(y, dt), want, rtol=1e-9, atol=1e-9 * np.max(np.abs(want)))
+    assert s.shift_warm(None, 0.01) is None
