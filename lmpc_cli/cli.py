@@ -19,6 +19,7 @@ import typer
 
 from . import __version__
 from . import artifacts as art
+from . import codegen as cg
 from . import plots
 from .bench import config_setup, format_bench, run_bench
 from .benchmarks.scaling import QUICK as SCALING_QUICK
@@ -31,8 +32,9 @@ from .errors import ConfigError, LmpcError, RunTimeFailure
 from .metrics import (disturbance_figures, disturbance_units, display_unit, flight_state_errors, median_p99,
                       state_units_of)
 from .sitl import serve
+from .sweep import SweepProgress, run_sweep
 from .solvers import SOLVERS
-from .stages import describe, run_fly, run_generate, run_learn, run_report
+from .stages import check_plan, config_of, describe, run_fly, run_generate, run_learn, run_report
 
 try:  # recent typer carries its own copy of click
     from typer._click.exceptions import UsageError
@@ -137,7 +139,7 @@ def _controller_help() -> str:
     return f"{first}, or the baselines {_either(rest, 'and')}." if rest else f"{first}."
 
 
-CONTROLLER_HELP = _controller_help()
+CONTROLLER_HELP = _controller_help() + " Or c:DIR, the C library lmpc codegen wrote to DIR."
 SOLVER_HELP = f"{_either([repr(n) for n in SOLVERS], 'or')} (default: config)."
 
 
@@ -246,6 +248,30 @@ def _errors_vs_plan(fl, plan_path: Path) -> str:
             value = f"{scale * e['rms_ref']:.2f}" if unit == "mm" else f"{scale * e['rms_ref']:.3g}"
             parts.append(f"{group} {value}" + (f" {unit}" if unit else ""))
     return f", RMS error vs plan: {', '.join(parts)}" if parts else ""
+
+
+@app.command("codegen")
+def codegen_cmd(
+    plan: Annotated[Path, typer.Argument(help="Plan file (lmpc.plan).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Directory to write the C library to (created).")],
+    config: Annotated[Optional[Path], typer.Option(
+        help="Config for the controller's tuning (default: the one embedded in the plan).")] = None,
+    precision: Annotated[str, typer.Option(help="'double' or 'float' (the C type lmpc_real).")] = "double",
+    tables: Annotated[str, typer.Option(help="The plan's data: 'compact' (per-interval coefficients and the "
+                                             "shift matrices of (27)), 'full' (every step's) or 'auto' "
+                                             "(the smaller).")] = "auto",
+) -> None:
+    """Export the tracking controller as dependency-free C99 (docs/codegen.md); fly it with --controller c:DIR."""
+    def run() -> dict:
+        p = art.read_plan(plan)
+        check_plan(p, plan)
+        cfg = load_config(config) if config is not None else config_of(plan, p.config_yaml)
+        return cg.export(p, cfg, out, plan_path=plan, precision=precision, tables=tables)
+
+    rep = _run(run)
+    typer.echo(f"wrote {out}: lmpc.h, lmpc.c, lmpc_data.c, main.c, Makefile ({rep['precision']}, {rep['tables']} "
+               f"tables, {rep['const_bytes_total']} B of constant data, {rep['ram_bytes_static']} B of static RAM); "
+               f"build with make -C {out}")
 
 
 @app.command()
@@ -441,6 +467,71 @@ def compare(
                            log=lambda msg: typer.echo(msg, err=True))
 
     typer.echo(compare_markdown(_run(go)))
+
+
+class _SweepBar:
+    """The sweep's progress on stderr: a bar of the runs to run, with the runs done, failed
+    and running and the time left (:class:`lmpc_cli.sweep.SweepProgress`); silent when ``quiet``
+    but for warnings."""
+
+    def __init__(self, quiet: bool = False):
+        self.quiet, self.bar, self.shown = quiet, None, 0
+
+    def __call__(self, state: SweepProgress) -> None:
+        if self.quiet:
+            return
+        if self.bar is None:
+            self.bar = typer.progressbar(length=max(state.total, 1), label="sweep", file=sys.stderr,
+                                         show_eta=False, item_show_func=lambda line: line)
+            self.bar.__enter__()
+        finished = state.done + state.failed
+        self.bar.current_item = state.line()  # shown after the bar (item_show_func)
+        if finished > self.shown:
+            self.bar.update(finished - self.shown)
+        else:  # a run started: the same bar, other counts
+            self.bar.render_progress()
+        self.shown = finished
+
+    def log(self, msg: str) -> None:
+        if self.quiet and not msg.startswith("warning"):
+            return
+        if self.bar is not None and sys.stderr.isatty():
+            sys.stderr.write("\r\033[K")  # the line above the bar
+        typer.echo(msg, err=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None
+
+
+@app.command()
+def sweep(
+    sweep_file: Annotated[Path, typer.Argument(help="Sweep file (YAML): base config, grid and/or samples of "
+                                                    "config keys, controllers, trials (docs/sweep.md).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Folder for runs/<run id>/, results.csv, results.h5, "
+                                                          "summary.md and the plots.")],
+    scheduler: Annotated[Optional[str], typer.Option(
+        help="A running Dask scheduler, tcp://HOST:8786 (default: a LocalCluster on this machine).")] = None,
+    workers: Annotated[Optional[int], typer.Option(
+        min=1, help="Worker processes of the LocalCluster, one thread each (default: the cores); with "
+                    "--scheduler, wait until the cluster has this many.")] = None,
+    plots: Annotated[bool, typer.Option(help="Write error_vs_<key>.png.")] = True,
+    quiet: Quiet = False,
+) -> None:
+    """Run a study of the trial loop on Dask: every run one generate -> fly -> learn loop; reruns resume."""
+    bar = _SweepBar(quiet)
+    try:
+        summary = _run(lambda: run_sweep(sweep_file, out, scheduler=scheduler, workers=workers, progress=bar,
+                                         log=bar.log, plots=plots))
+    finally:
+        bar.close()
+    typer.echo(f"wrote {out / 'results.csv'}, results.h5, summary.md: {summary['runs']} runs, "
+               f"{summary['completed']} completed, {summary['aborted']} aborted, {summary['failed']} failed "
+               f"({summary['skipped']} finished before), {summary['wall_s']:.1f} s")
+    if summary["failed"]:
+        typer.echo(f"error: {summary['failed']} runs failed (their errors: {out / 'summary.md'})", err=True)
+        raise typer.Exit(1)
 
 
 def entry(prog_name: str | None = None) -> None:

@@ -17,7 +17,10 @@ import numpy as np
 import pytest
 
 from lmpc_cli import artifacts as art
+from typer.testing import CliRunner
+
 from lmpc_cli import codegen
+from lmpc_cli.cli import app
 from lmpc_cli.config import load_config, write_config_variant
 from lmpc_cli.errors import ArtifactError, ConfigError, RunTimeFailure
 from lmpc_cli.flight import FlyOptions
@@ -321,3 +324,42 @@ def test_nonfinite_state_raises_like_python(fp):
         ctl.step(0, x)
     with pytest.raises(RunTimeFailure):
         fp.tracker.step(0, x)
+
+
+# ----------------------------------------------------------------------------- the command line
+
+
+def cli(*args):
+    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def one_line_error(r) -> str:
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.output
+    return lines[0]
+
+
+def test_cli_codegen_and_fly_with_the_c_controller(fp, tmp_path):
+    out = tmp_path / "c"
+    res = cli("codegen", fp.plan_path, "-o", out)
+    assert res.exit_code == 0, res.output
+    assert "wrote" in res.output and (out / "lmpc.h").exists()
+    flight = tmp_path / "flight.h5"
+    res = cli("fly", fp.plan_path, "-o", flight, "--controller", f"c:{out}", "-q")
+    assert res.exit_code == 0, res.output
+    fl = art.read_flight(flight)
+    assert fl.status == "completed" and fl.solver == "gfdg-c" and fl.controller == f"c:{out}"
+    assert np.max(np.abs(fl.u - fp.flight.u) / fp.range) <= 1e-9
+
+
+def test_cli_codegen_bad_input(fp, tmp_path):
+    flight = tmp_path / "flight.h5"
+    assert cli("fly", fp.plan_path, "-o", flight, "-q").exit_code == 0
+    assert "lmpc.flight" in one_line_error(cli("codegen", flight, "-o", tmp_path / "c"))
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert "cannot write" in one_line_error(cli("codegen", fp.plan_path, "-o", blocker / "sub"))
+    assert "--precision" in one_line_error(cli("codegen", fp.plan_path, "-o", tmp_path / "c", "--precision", "half"))
+    assert "no generated library" in one_line_error(
+        cli("fly", fp.plan_path, "-o", tmp_path / "f2.h5", "--controller", f"c:{tmp_path / 'nothing'}", "-q"))

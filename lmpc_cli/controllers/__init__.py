@@ -18,6 +18,8 @@ from typing import Any, Callable, Protocol, runtime_checkable
 import numpy as np
 
 from ..artifacts import Plan
+from ..codegen import PREFIX as C_PREFIX
+from ..codegen import make_c
 from ..errors import ConfigError
 from ..track import make_pmpc
 from .dmpc import make_dmpc, make_dmpc_osqp
@@ -71,7 +73,8 @@ def make(name: str, plan: Plan, cfg, solver: str | None = None, **opts: Any) -> 
 
     Parameters
     ----------
-    name : one of :data:`NAMES`
+    name : one of :data:`NAMES`, or ``c:DIR`` (the C library ``lmpc codegen`` wrote to DIR,
+        :class:`lmpc_cli.codegen.CController`)
     plan : the plan to track
     cfg : an :class:`lmpc_cli.config.ExperimentConfig` (its controller section)
     solver : the online solver, overriding the config's (used by ``pmpc``; the baselines
@@ -83,6 +86,8 @@ def make(name: str, plan: Plan, cfg, solver: str | None = None, **opts: Any) -> 
     ------
     ConfigError : unknown name (naming ``--controller`` and listing the names).
     """
+    if isinstance(name, str) and name.startswith(C_PREFIX):  # the C library of lmpc codegen in DIR
+        return make_c(plan, cfg, solver=solver, lib_dir=name[len(C_PREFIX):], **opts)
     factory = CONTROLLERS.get(name) if isinstance(name, str) else None
     if factory is None:
         raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
