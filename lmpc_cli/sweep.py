@@ -389,7 +389,8 @@ def execute_run(out_dir: str, spec: RunSpec) -> dict:
               "trials": spec.trials, "values": spec.values, "status": "failed", "error": "", "rows": []}
     try:
         flown = trial_loop(d, config, spec.trials, spec.controller, spec.plant)
-        summary = run_report(d) if any(t["status"] == "completed" for t in flown) else {"trials": []}
+        summary = run_report(d, trials=spec.trials) if any(t["status"] == "completed" for t in flown) \
+            else {"trials": []}
         result["status"] = "completed" if all(t["status"] == "completed" for t in flown) else "aborted"
         result["rows"] = _trial_rows(flown, summary["trials"], spec.trials)
         if result["status"] == "aborted":
@@ -551,9 +552,10 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, scheduler: str | N
     counts = {s: sum(1 for r in sw.runs if results[r.run_id]["status"] == s) for s in ("completed", "aborted",
                                                                                          "failed")}
     summary = {"sweep": sw.source, "base": str(sw.base), "runs": len(sw.runs), "skipped": state.skipped,
-               "ran": len(todo), **counts, "wall_s": time.perf_counter() - t0, "keys": list(sw.keys),
+               "ran": len(todo), **counts, "wall_s": math.nan, "keys": list(sw.keys),
                "controllers": list(sw.controllers), "trials": sw.trials}
     figures = plot_sweep(rows, sw, out) if plots else []
+    summary["wall_s"] = time.perf_counter() - t0
     summary["files"] = [str(p) for p in written + figures]
     write_text_atomic(out / "summary.md", summary_markdown(rows, sw, summary, figures))
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")

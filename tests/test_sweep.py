@@ -314,15 +314,13 @@ def test_a_failed_run_is_recorded_and_the_sweep_goes_on(swept, cluster):
 
 
 def test_killing_the_whole_sweep_and_rerunning_runs_only_the_unfinished(tmp_path, cluster):
-    """The default LocalCluster, in a process of its own: killed (the process group, SIGKILL)
-    after its first run finished; the rerun runs the others only."""
+    """``lmpc sweep`` on the default LocalCluster: killed (its process group, SIGKILL: the command,
+    the cluster, the workers) after its first run finished; the rerun runs the others only."""
     path = small_sweep(tmp_path / "s.yaml", grid="seed: [0, 1, 2]", controllers="[lqr]")
     spec = sw.load_sweep(path)
     out = tmp_path / "out"
-    code = (f"from lmpc_cli.sweep import run_sweep\nif __name__ == '__main__':\n"
-            f"    run_sweep({str(path)!r}, {str(out)!r}, workers=1)\n")
-    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([sys.executable, "-m", "lmpc_cli", "sweep", str(path), "-o", str(out), "--workers", "1"],
+                            cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline and proc.poll() is None:
@@ -400,3 +398,39 @@ def test_an_unreachable_scheduler_or_too_few_workers_is_one_error(tmp_path, clus
     with pytest.raises(ConfigError, match=r"^--workers: tcp://127.0.0.1:\d+ has 2 of 3 workers after 1 s$"):
         sw.run_sweep(path, tmp_path / "out", scheduler=cluster[0], workers=3, wait_timeout_s=1)
     assert not list((tmp_path / "out" / "runs").iterdir())
+
+
+# ----------------------------------------------------------------------------- the command line
+
+
+def test_lmpc_sweep_bad_file_is_one_line_exit_2(tmp_path):
+    from typer.testing import CliRunner
+
+    from lmpc_cli.cli import app
+
+    path = write_sweep(tmp_path / "bad.yaml", "grid: {simulation.disturbance_scale: [1.0, -1.0]}\n")
+    r = CliRunner().invoke(app, ["sweep", str(path), "-o", str(tmp_path / "out")], catch_exceptions=False)
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert r.exit_code == 2 and len(lines) == 1 and lines[0].startswith(f"error: {path}: run ")
+    assert "simulation.disturbance_scale: must be >= 0" in lines[0] and not (tmp_path / "out").exists()
+    r = CliRunner().invoke(app, ["sweep", str(path), "-o", str(tmp_path / "out"), "--workers", "0"])
+    assert r.exit_code == 2
+
+
+def test_lmpc_sweep_on_the_cluster_and_its_exit_codes(swept, cluster):
+    from typer.testing import CliRunner
+
+    from lmpc_cli.cli import app
+
+    _, out, _, _, _ = swept
+    address, _ = cluster
+    runner = CliRunner()
+    ok = small_sweep(out.parent / "cli_ok.yaml", grid="safety.max_tilt: [0.001]", controllers="[lqr]")
+    r = runner.invoke(app, ["sweep", str(ok), "-o", str(out), "--scheduler", address, "--workers", "2"],
+                      catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    assert f"wrote {out / 'results.csv'}, results.h5, summary.md: 1 runs, 0 completed, 1 aborted, 0 failed" in r.output
+    bad = small_sweep(out.parent / "cli_fail.yaml", grid="generation.max_intervals: [5]", controllers="[lqr]")
+    r = runner.invoke(app, ["sweep", str(bad), "-o", str(out), "--scheduler", address, "-q", "--no-plots"],
+                      catch_exceptions=False)
+    assert r.exit_code == 1 and "error: 1 runs failed" in r.output
