@@ -29,6 +29,7 @@ from .metrics import display_unit, flight_state_errors, median_p99, tracking_err
 from .models import discretize
 from .plots import plot_report
 from .problem import dynamics_matrices
+from .mavlink_flight import fly_mavlink
 from .realtime import fly_udp
 
 Progress = Callable[[int, int], None] | None
@@ -224,8 +225,8 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
     a completed flight of this plan (``make trials`` relies on that).
     """
     hold_opt = parse_hold(hold) if hold is not None else None
-    if hold_opt is not None and plant.startswith("udp://"):
-        raise ConfigError("--hold: fault injection is for the in-process plants (sim, linear), not udp://")
+    if hold_opt is not None and plant.startswith(("udp://", "mavlink://")):
+        raise ConfigError("--hold: fault injection is for the in-process plants (sim, linear), not udp:// or mavlink://")
     trial = check_count(trial, "--trial", 1)
     if seed is not None:
         seed = check_count(seed, "--seed", 0)
@@ -256,6 +257,8 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
     if plant.startswith("udp://"):
         flight = fly_udp(plan, sha, cfg, opts, plant, progress=progress, rt_priority=rt_priority,
                          handshake_timeout_s=handshake_timeout_s)
+    elif plant.startswith("mavlink://"):
+        flight = fly_mavlink(plan, sha, cfg, opts, plant, progress=progress, handshake_timeout_s=handshake_timeout_s)
     else:
         flight = fly(plan, sha, cfg, opts, progress=progress)
     if flight.status != "completed" and aborted_out is not None:
