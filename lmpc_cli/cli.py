@@ -31,7 +31,10 @@ from .controllers import summary
 from .errors import ConfigError, LmpcError, RunTimeFailure
 from .metrics import (disturbance_figures, disturbance_units, display_unit, flight_state_errors, median_p99,
                       state_units_of)
+from .export import FORMATS as EXPORT_FORMATS
+from .export import export as run_export
 from .sitl import serve
+from .sitl_mavlink import serve as serve_mavlink
 from .sweep import SweepProgress, run_sweep
 from .solvers import SOLVERS
 from .stages import check_plan, config_of, describe, run_fly, run_generate, run_learn, run_report
@@ -187,8 +190,9 @@ def _fit_figures(plan: art.Plan) -> str:
 def fly(
     plan: Annotated[Path, typer.Argument(help="Plan file (lmpc.plan).")],
     out: Annotated[Path, typer.Option("-o", "--out", help="Flight log to write (lmpc.flight, HDF5).")],
-    plant: Annotated[str, typer.Option(help="'sim' (simulated vehicle), 'linear' (the model itself) or "
-                                            "udp://HOST:PORT (a vehicle on the network link, docs/protocol.md).")] = "sim",
+    plant: Annotated[str, typer.Option(help="'sim' (simulated vehicle), 'linear' (the model itself), "
+                                            "udp://HOST:PORT (a vehicle on the network link, docs/protocol.md) "
+                                            "or mavlink://HOST:PORT (a PX4 vehicle, docs/px4.md).")] = "sim",
     controller: Annotated[str, typer.Option(help=CONTROLLER_HELP)] = "pmpc",
     solver: Annotated[Optional[str], typer.Option(help=SOLVER_HELP)] = None,
     seed: Annotated[Optional[int], typer.Option(min=0, max=2**63 - 1, help="Seed of the noise (default: "
@@ -223,7 +227,7 @@ def fly(
         solve_median, solve_p99 = median_p99(fl.solve_s)
         msg += (f", solve median {1e6 * solve_median:.0f} us p99 "
                 f"{1e6 * solve_p99:.0f} us, non-converged {fl.n_nonconverged}")
-        if plant.startswith("udp://"):
+        if plant.startswith(("udp://", "mavlink://")):
             ex = fl.extra
             msg += (f", deadline misses {int(np.sum(fl.deadline_miss))}, jitter p99 "
                     f"{1e3 * float(ex.get('jitter_p99_s', float('nan'))):.2f} ms, packets missing "
@@ -423,10 +427,23 @@ def sitl(
     ideal: Annotated[bool, typer.Option(help="No repeatable disturbance and no noise.")] = False,
     rt_priority: Annotated[Optional[int], typer.Option(min=1, max=99, help="SCHED_FIFO priority, if "
                                                                              "permitted.")] = None,
+    protocol: Annotated[str, typer.Option(help="'udp' (docs/protocol.md) or 'mavlink' (a simulated PX4, "
+                                               "docs/px4.md).")] = "udp",
+    com_of_loss_t: Annotated[float, typer.Option(min=0.0, help="mavlink: seconds without setpoints before "
+                                                               "the failsafe (PX4's COM_OF_LOSS_T).")] = 1.0,
+    failsafe: Annotated[str, typer.Option(help="mavlink: the failsafe mode, 'land' or 'hold'.")] = "land",
 ) -> None:
-    """Run the simulated vehicle as a separate real-time process speaking the UDP protocol."""
+    """Run the simulated vehicle as a separate real-time process speaking the UDP protocol or MAVLink."""
     def go():
         cfg = load_config(config)
+        if protocol not in ("udp", "mavlink"):
+            raise ConfigError(f"--protocol: expected 'udp' or 'mavlink', got {protocol!r}")
+        if protocol == "mavlink":
+            return serve_mavlink(cfg, port, host=host, seed=seed, loss=loss, delay=delay, jitter=jitter,
+                                 duration=duration, ideal=ideal, impair_commands=impair_commands,
+                                 com_of_loss_t=com_of_loss_t, failsafe=failsafe,
+                                 ready=lambda h, p: typer.echo(f"lmpc sitl: listening on mavlink://{h}:{p} "
+                                                               "(Ctrl-C to stop)", err=True))
         return serve(cfg, port, host=host, seed=seed, loss=loss, delay=delay, jitter=jitter,
                      duration=duration, ideal=ideal, impair_commands=impair_commands,
                      failsafe_periods=failsafe_periods, disarm_after_s=disarm_after, rt_priority=rt_priority,
@@ -435,6 +452,21 @@ def sitl(
 
     stats = _run(go)
     typer.echo(json.dumps(stats, indent=2, default=str))
+
+
+@app.command()
+def export(
+    artifact: Annotated[Path, typer.Argument(help="A flight, plan or learned file (HDF5).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="File to write (.mcap or .csv).")],
+    fmt: Annotated[str, typer.Option("--format", help=f"{' or '.join(EXPORT_FORMATS)}: MCAP with JSON-schema "
+                                                      "channels (Foxglove), or CSV (PlotJuggler, spreadsheets).")] = "mcap",
+) -> None:
+    """Export an artifact's time series to MCAP (Foxglove) or CSV."""
+    res = _run(lambda: run_export(artifact, out, fmt))
+    counts = res.get("channels")
+    what = (f"{len(counts)} channels, {sum(counts.values())} messages" if counts is not None
+            else f"{res['rows']} rows, {res['columns']} columns")
+    typer.echo(f"wrote {res['out']}: {what}")
 
 
 @app.command()

@@ -98,7 +98,9 @@ def test_setpoint_round_trip():
 def test_url():
     assert mv.parse_url("mavlink://127.0.0.1:14580") == ("127.0.0.1", 14580, 1, 1)
     assert mv.parse_url("mavlink://:14540?sysid=2") == ("", 14540, 2, 1)
-    for bad in ("udp://x:1", "mavlink://h", "mavlink://h:1?sysid=0", "mavlink://h:1?sysid=x"):
+    assert mv.parse_url("mavlink://127.0.0.1:14540?listen=1") == ("@127.0.0.1", 14540, 1, 1)
+    for bad in ("udp://x:1", "mavlink://h", "mavlink://h:1?sysid=0", "mavlink://h:1?sysid=x",
+                "mavlink://h:1?listen=yes"):
         with pytest.raises(ConfigError, match="--plant"):
             mv.parse_url(bad)
 
@@ -144,6 +146,44 @@ def test_spoofed_sender_not_accepted(link):
     assert link.handle(_from(1).odometry(x, 5), ("127.0.0.2", VEH[1]), 0.0) is None  # another host
     assert link.dropped["foreign_system"] == 3 and link.dropped["foreign_address"] == 2
     assert link.custom_mode is None and link.latest is None
+
+
+def test_state_from_local_position_and_attitude_quaternion(link):
+    from pymavlink.dialects.v20 import common as m
+    veh = _from(1)
+    x = np.array([0.5, -0.25, 1.5, 0.1, 0.2, -0.3, 0.05, -0.04, 0.3])
+    p, v, q = mv.state_to_ned(x)
+    link.handle(veh.heartbeat(mv.OFFBOARD_MODE, True), VEH, 0.0)
+    assert link.handle(veh.pack(m.MAVLink_local_position_ned_message(10, *p, *v)), VEH, 0.0) is None
+    st = link.handle(veh.pack(m.MAVLink_attitude_quaternion_message(10, *q, 0.0, 0.0, 0.0)), VEH, 0.0)
+    np.testing.assert_allclose(st.x, x, atol=1e-6)
+
+
+def test_listen_mode_takes_the_vehicle_from_its_heartbeat():
+    import socket
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    v = mv.MavlinkVehicle(f"mavlink://127.0.0.1:{port}?listen=1", 0.5, 0.01)
+    other, veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        other.sendto(_from(9).heartbeat(mv.OFFBOARD_MODE, True), ("127.0.0.1", port))  # not system 1
+        veh.sendto(_from(1).heartbeat(mv.OFFBOARD_MODE, False), ("127.0.0.1", port))
+        veh.sendto(_from(1).odometry(np.zeros(9), 5), ("127.0.0.1", port))
+        other.sendto(_from(1).odometry(np.ones(9), 6), ("127.0.0.1", port))  # right id, wrong address
+        t_end = time.monotonic() + 2
+        while v.received["odometry"] < 1 and time.monotonic() < t_end:
+            v.wait(0.1)
+            v.poll()
+        assert v.address == ("127.0.0.1", veh.getsockname()[1])
+        assert v.dropped["foreign_system"] == 1 and v.latest is not None and v.latest.x[0] == 0.0
+        while v.dropped["foreign_address"] < 1 and time.monotonic() < t_end:
+            v.wait(0.1)
+            v.poll()
+        assert v.dropped["foreign_address"] == 1 and v.latest.x[0] == 0.0
+    finally:
+        other.close(), veh.close(), v.close()
 
 
 # ----------------------------------------------------------------------------- PX4's rules
@@ -376,6 +416,9 @@ def test_real_sockets_against_the_sitl(planned, loss):
     rms, rms_sim = tracking_errors(fl)["rms_ref_m"], tracking_errors(ref)["rms_ref_m"]
     assert rms <= 1.5 * rms_sim, (rms, rms_sim)
     assert stats["refused"] == {} and stats["failsafe_events"] == 0
+    if loss:  # the states lost on the way are counted as missing (stamp gaps; a late tick of the
+        # SITL, which skips the ticks it missed, leaves a gap too)
+        assert 0 < fl.extra["packets_missing"] <= stats["states_lost_injected"] + stats["overruns"] + 2
 
 
 class _Faulty:
@@ -424,3 +467,33 @@ def test_solver_fault_and_ctrl_c_land(planned, monkeypatch):
                      sleep=clock.sleep, safe_mode="hold")
     assert fl.status == "aborted" and "interrupted by the user" in fl.status_reason
     assert ep.mode == "hold" and fl.extra["safe_mode"] == "hold"
+
+
+@pytest.mark.realtime
+@pytest.mark.flaky(reruns=2, reruns_delay=1)
+def test_cli_vehicle_killed_mid_flight(planned):
+    """lmpc sitl --protocol mavlink as a process, lmpc fly --plant mavlink:// against it; the
+    vehicle killed mid-flight: exit 1, an aborted, readable log (the time to exit is in the
+    issue 17 report, not asserted here)."""
+    import subprocess
+    import sys
+    cfg, plan, sha, d = planned
+    p, url = sitl_mavlink.spawn(CONFIG)
+    out = d / "killed.h5"
+    try:
+        f = subprocess.Popen([sys.executable, "-m", "lmpc_cli", "fly", str(d / "plan.h5"), "-o", str(out),
+                              "--plant", url, "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # lmpc fly's start-up (imports, warm-up), 1.2 s of setpoints, offboard, arm, then a few s
+        # of the 8.5 s flight (a loaded 2-core host included)
+        time.sleep(10.0)
+        p.kill()
+        _, err = f.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        p.communicate()
+    assert f.returncode == 1, err
+    assert "flight aborted: no fresh state" in err
+    fl = read_flight(out)
+    assert fl.status == "aborted" and 0 < fl.t.size < plan.t.size
+
