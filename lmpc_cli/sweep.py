@@ -23,6 +23,7 @@ by Dask, which resumes it from its artifacts. At the end: ``results.csv`` and ``
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import dataclasses
@@ -33,7 +34,9 @@ import json
 import logging
 import math
 import os
+import signal
 import socket
+import threading
 import time
 import traceback
 import uuid
@@ -598,8 +601,9 @@ def _execute(todo: list[RunSpec], out: Path, scheduler: str | None, workers: int
                                           f"{wait_timeout_s:g} s") from None
             else:
                 n = workers or default_workers()
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                       dashboard_address=":0", silence_logs=logging.ERROR)
+                with _sigint_ignored():  # the workers inherit it: Ctrl-C stops the client, which stops them
+                    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                           dashboard_address=":0", silence_logs=logging.ERROR)
                 owned.append(cluster)
                 client = Client(cluster)
                 owned.append(client)
@@ -681,6 +685,22 @@ def _check_workers(client: Any, out: Path, log: Callable[[str], None]) -> None:
         if not f["sees_out"]:
             log(f"warning: worker {addr} ({f['host']}) does not see {out.resolve()}: its runs' artifacts stay on "
                 "its disk and a rerun cannot skip them; give -o a folder shared by all workers")
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while the LocalCluster starts its worker processes (in the main thread):
+    an ignored signal stays ignored in the processes started meanwhile, so a Ctrl-C reaches the
+    client only (``error: interrupted``), which closes the cluster, instead of printing a
+    traceback from every worker."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _failed(spec: RunSpec, exc: BaseException, out: Path) -> dict:
