@@ -40,7 +40,7 @@ $(STAMP): pyproject.toml
 	  set -e; \
 	  if [ ! -x $(PY) ]; then $(PYTHON) -m venv $(VENV); fi; \
 	  $(PY) -m pip install -q --upgrade pip >/dev/null; \
-	  $(PY) -m pip install -q -e ".[test,compare]"; \
+	  $(PY) -m pip install -q -e ".[test,compare,sweep,mavlink]"; \
 	  touch $(STAMP)'
 
 test: $(STAMP)
