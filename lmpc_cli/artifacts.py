@@ -179,6 +179,18 @@ def atomic_h5(path: str | Path, schema: str, config_yaml: str,
         raise
 
 
+def json_default(o: Any) -> Any:
+    """``json.dumps(default=...)`` for the figures the stages write: numpy scalars (booleans as
+    true/false) and arrays, paths."""
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
 def write_text_atomic(path: str | Path, text: str, inputs: Iterable[str | Path | None] = ()) -> None:
     """Write a text file (a summary, a table) atomically: temporary file, then rename.
 

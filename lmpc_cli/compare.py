@@ -315,7 +315,7 @@ def run_compare(config_path: str | Path, out_dir: str | Path, trials: int = 6,
             entries[name] = e
         figs = [str(p) for p in plot_compare(entries, out)]
     summary["figures"] = figs
-    art.write_text_atomic(out / "compare.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    art.write_text_atomic(out / "compare.json", json.dumps(summary, indent=2, default=art.json_default) + "\n")
     art.write_text_atomic(out / "compare.md", compare_markdown(summary))
     return summary
 
@@ -441,13 +441,3 @@ def compare_markdown(summary: dict) -> str:
                     cells += [_fmt(e.get("rms"), spec), _fmt(e.get("max"), spec)]
                 lines.append(f"| {name} | {row['trial']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serializable: {type(o).__name__}")

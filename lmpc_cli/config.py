@@ -213,12 +213,7 @@ SECTION_KEYS = {
 def load_config(path: str | Path) -> ExperimentConfig:
     """Read and validate a config file. Errors name the file and the field."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read ({exc})") from None
+    text = safe_yaml.read_text(path)
     return load_config_text(text, source=str(path), base_dir=path.resolve().parent)
 
 

@@ -30,6 +30,7 @@ in bounded time and size.
 from __future__ import annotations
 
 import re
+from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
@@ -138,6 +139,18 @@ for _first in "-+0123456789":
 
 def _short_tag(tag: str) -> str:
     return "!!" + tag[len(_Y):] if tag.startswith(_Y) else brief(tag, 60)
+
+
+def read_text(path: str | Path, where: str | None = None) -> str:
+    """The text of a YAML file; a one-line ConfigError naming it (after ``where:``, when given)
+    when it is missing or unreadable."""
+    prefix = f"{where}: {path}" if where else f"{path}"
+    try:
+        return Path(path).read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{prefix}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{prefix}: cannot read ({exc})") from None
 
 
 def load(text: str, source: str, max_alias_nodes: int = MAX_ALIAS_NODES, max_depth: int = MAX_DEPTH,

@@ -49,7 +49,7 @@ import numpy as np
 import yaml
 
 from . import __version__, safe_yaml
-from .artifacts import check_output, write_text_atomic
+from .artifacts import check_output, json_default, write_text_atomic
 from .config import load_config_text
 from .controllers import NAMES as CONTROLLERS
 from .errors import ConfigError
@@ -128,12 +128,7 @@ def load_sweep(path: str | Path) -> Sweep:
     """Read and validate a sweep file; every error is one ConfigError naming the file and key."""
     path = Path(path)
     src = str(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{src}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{src}: cannot read ({exc})") from None
+    text = safe_yaml.read_text(path)
     raw = safe_yaml.load(text, src)
     if raw is None:
         raise ConfigError(f"{src}: file is empty")
@@ -156,12 +151,7 @@ def _build(raw: Mapping, text: str, src: str, here: Path) -> Sweep:
         raise ConfigError(f"base: expected a config file name, got {brief(raw['base'])}")
     base = Path(raw["base"])
     base = base if base.is_absolute() else (here / base).resolve()
-    try:
-        base_text = base.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"base: {base}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"base: {base}: cannot read ({exc})") from None
+    base_text = safe_yaml.read_text(base, "base")
     base_raw = safe_yaml.load(base_text, str(base))
     if not isinstance(base_raw, Mapping):
         raise ConfigError(f"base: {base}: expected a mapping of sections")
@@ -404,7 +394,7 @@ def execute_run(out_dir: str, spec: RunSpec) -> dict:
     result["wall_s"] = time.perf_counter() - t0
     result["finished_utc"] = _now()
     result["worker"] = where
-    write_text_atomic(d / RESULT, json.dumps(result, indent=2, default=_json_default) + "\n")
+    write_text_atomic(d / RESULT, json.dumps(result, indent=2, default=json_default) + "\n")
     return result
 
 
@@ -446,16 +436,6 @@ def _one_line(exc: BaseException) -> str:
 
 def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
 # ----------------------------------------------------------------------------- the sweep (the client)
@@ -561,7 +541,7 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, scheduler: str | N
     summary["wall_s"] = time.perf_counter() - t0
     summary["files"] = [str(p) for p in written + figures]
     write_text_atomic(out / "summary.md", summary_markdown(rows, sw, summary, figures))
-    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     return summary
 
 
@@ -711,7 +691,7 @@ def _failed(spec: RunSpec, exc: BaseException, out: Path) -> dict:
     d = out / "runs" / spec.run_id
     try:
         d.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(d / RESULT, json.dumps(res, indent=2, default=_json_default) + "\n")
+        write_text_atomic(d / RESULT, json.dumps(res, indent=2, default=json_default) + "\n")
     except OSError:
         pass
     return res
@@ -749,7 +729,7 @@ def _cell(v: Any) -> str:
         return "true" if v else "false"
     if isinstance(v, (int, float, str)):
         return str(v) if not isinstance(v, float) else repr(v)
-    return json.dumps(v, default=_json_default)
+    return json.dumps(v, default=json_default)
 
 
 def write_table(rows: list[dict], out: Path, sw: Sweep) -> list[Path]:
