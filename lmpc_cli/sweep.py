@@ -228,9 +228,7 @@ def _build(raw: Mapping, text: str, src: str, here: Path) -> Sweep:
 
 
 def _mapping(raw: Mapping, name: str) -> dict:
-    sec = raw.get(name, {})
-    if sec is None:
-        sec = {}
+    sec = {} if raw.get(name) is None else raw[name]
     if not isinstance(sec, Mapping):
         raise ConfigError(f"{name}: expected a mapping of dotted config keys, got {brief(sec)}")
     return dict(sec)

@@ -748,28 +748,24 @@ def test_alias_budget_property(width, depth):
         assert out == yaml.safe_load(doc) and added <= safe_yaml.MAX_ALIAS_NODES
 
 
-class _Touched(list):
-    """A list that counts the items anything iterates over (in ``count[0]``)."""
+def _touched(base: type, method: str):
+    """A subclass of ``base`` whose ``method`` (``__iter__`` or ``items``) counts the items it
+    yields in ``count[0]``: what anything iterating over it looked at."""
 
-    def __init__(self, items, count):
-        super().__init__(items)
-        self.count = count
-
-    def __iter__(self):
-        for v in list.__iter__(self):
+    def counted(self):
+        for v in getattr(base, method)(self):
             self.count[0] += 1
             yield v
 
-
-class _TouchedDict(dict):
-    def __init__(self, items, count):
-        super().__init__(items)
+    def init(self, items, count):
+        base.__init__(self, items)
         self.count = count
 
-    def items(self):
-        for kv in dict.items(self):
-            self.count[0] += 1
-            yield kv
+    return type(f"_Touched{base.__name__}", (base,), {"__init__": init, method: counted})
+
+
+_Touched = _touched(list, "__iter__")
+_TouchedDict = _touched(dict, "items")
 
 
 def test_brief_is_bounded():
