@@ -90,7 +90,6 @@ def run_generate(config: str | Path, out: str | Path, disturbance: str | Path | 
     return plan
 
 
-
 def _plan_length(cfg: ExperimentConfig) -> int:
     """K, the samples of the plan ``cfg`` describes (:func:`lmpc_cli.generate.plan_intervals`)."""
     d = cfg.trajectory.desired(cfg.model.state_names, source=cfg.source)
