@@ -42,11 +42,10 @@ from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .controllers import make as make_controller
 from .errors import ConfigError
-from .estimate import predict_state, update_model_error
 from .flight import FlyOptions, Guard, Monitor, Record, open_flight, signal_reason
 from .models import discretize
 from .plants import mavlink as mv
-from .realtime import _figures, tick_phase
+from .realtime import _figures, next_tick, take_state, tick_phase
 
 COMMAND_TRIES = 3
 SAFE_MODE_REPEAT = 3
@@ -210,21 +209,8 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
                 wall0 = perf()
                 k, next_report = 0, 10
                 while k < K:
-                    deadline = t_first + k * Ts
-                    now = perf()
-                    if deadline > now:
-                        sleep(deadline - now)
-                    wake = perf()
-                    lateness = wake - deadline
-                    if lateness >= Ts:
-                        k_now = min(int((wake - t_first) // Ts), K - 1)
-                        for j in range(k, k_now):
-                            x_est = predict_state(Ad, Bd, x_est, u_prev, w_hat)
-                            rec.hold(j, x_est, u_prev)
-                            miss[j] = True
-                        rec.k_done = k = k_now
-                        deadline = t_first + k * Ts
-                        stamp_prev = None
+                    k, deadline, wake, lateness, x_est, stamp_prev = next_tick(
+                        k, t_first, Ts, K, perf, sleep, rec, miss, Ad, Bd, x_est, u_prev, w_hat, stamp_prev)
                     t_k = k * Ts
                     if caught["signal"] is not None:
                         reason = signal_reason(caught["signal"], f"at t = {t_k:.2f} s")
@@ -232,14 +218,9 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
                     late[k], ran[k] = lateness, True
                     st = vehicle.poll()
                     t_in = perf()
-                    if st is not None:
-                        if stamp_prev is not None and abs(st.stamp - stamp_prev - Ts) < 0.5 * Ts:
-                            w_hat = update_model_error(w_hat, st.x, x_est, u_prev, Ad, Bd)
-                        x_est, fresh[k], stamp_prev = st.x.copy(), True, st.stamp
-                        silent = 0
-                    else:
-                        x_est, stamp_prev = predict_state(Ad, Bd, x_est, u_prev, w_hat), None
-                        silent += 1
+                    x_est, w_hat, stamp_prev = take_state(st, st.x if st is not None else None, k, Ts,
+                                                          fresh, Ad, Bd, x_est, u_prev, w_hat, stamp_prev)
+                    silent = 0 if st is not None else silent + 1
                     if silent >= safety.state_timeout_periods:
                         reason = (f"no fresh state from the vehicle at {silent} consecutive ticks (the newest is "
                                   f"{(wake - vehicle.latest_time) / Ts:.1f} periods old) at t = {t_k:.2f} s")

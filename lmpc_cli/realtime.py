@@ -154,6 +154,53 @@ def _no_state_reason(vehicle: UdpVehicle, url: str, timeout_s: float, n: int, m:
     return reason
 
 
+def next_tick(k: int, t_first: float, Ts: float, K: int, perf: Callable[[], float],
+              sleep: Callable[[float], None], rec: Record, miss: np.ndarray, Ad: np.ndarray,
+              Bd: np.ndarray, x_est: np.ndarray, u_prev: np.ndarray, w_hat: np.ndarray,
+              stamp_prev: float | None) -> tuple:
+    """Sleep to step k's deadline; after a wake-up a period or more late, skip to the step due now.
+
+    Over the skipped periods the vehicle held the last command: they are logged so (``rec.hold``,
+    with the state predicted) and counted as missed. Returns ``(k, deadline, wake, lateness,
+    x_est, stamp_prev)``: the step to run, its deadline, the wake-up time, how late it was, and
+    the estimate and measurement stamp to carry on with (the stamp is None after a skip).
+    """
+    deadline = t_first + k * Ts
+    now = perf()
+    if deadline > now:
+        sleep(deadline - now)
+    wake = perf()
+    lateness = wake - deadline
+    if lateness >= Ts:
+        # woke a period or more late: skip to the step due now; over the skipped
+        # periods the vehicle held the last command (logged so, with the prediction)
+        k_now = min(int((wake - t_first) // Ts), K - 1)
+        for j in range(k, k_now):
+            x_est = predict_state(Ad, Bd, x_est, u_prev, w_hat)
+            rec.hold(j, x_est, u_prev)
+            miss[j] = True
+        rec.k_done = k = k_now
+        deadline = t_first + k * Ts
+        stamp_prev = None
+    return k, deadline, wake, lateness, x_est, stamp_prev
+
+
+def take_state(st, values: np.ndarray | None, k: int, Ts: float, fresh: np.ndarray, Ad: np.ndarray,
+               Bd: np.ndarray, x_est: np.ndarray, u_prev: np.ndarray, w_hat: np.ndarray,
+               stamp_prev: float | None) -> tuple:
+    """Step k's estimate: the state ``st`` polled (its ``values``, marked fresh) or, if None, the prediction.
+
+    The model's one-step error ``w_hat`` is updated when the state follows the previous
+    measurement by one period. Returns ``(x_est, w_hat, stamp_prev)``.
+    """
+    if st is not None:
+        if stamp_prev is not None and abs(st.stamp - stamp_prev - Ts) < 0.5 * Ts:
+            w_hat = update_model_error(w_hat, values, x_est, u_prev, Ad, Bd)
+        fresh[k] = True
+        return values.copy(), w_hat, st.stamp
+    return predict_state(Ad, Bd, x_est, u_prev, w_hat), w_hat, None
+
+
 def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions, url: str,
             progress: Callable[[int, int], None] | None = None, *, handshake_timeout_s: float = 3.0,
             lock_states: int = 5, vehicle: UdpVehicle | None = None,
@@ -238,23 +285,8 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                 wall0 = perf()
                 k, next_report = 0, 10
                 while k < K:
-                    deadline = t_first + k * Ts
-                    now = perf()
-                    if deadline > now:
-                        sleep(deadline - now)
-                    wake = perf()
-                    lateness = wake - deadline
-                    if lateness >= Ts:
-                        # woke a period or more late: skip to the step due now; over the skipped
-                        # periods the vehicle held the last command (logged so, with the prediction)
-                        k_now = min(int((wake - t_first) // Ts), K - 1)
-                        for j in range(k, k_now):
-                            x_est = predict_state(Ad, Bd, x_est, u_prev, w_hat)
-                            rec.hold(j, x_est, u_prev)
-                            miss[j] = True
-                        rec.k_done = k = k_now
-                        deadline = t_first + k * Ts
-                        stamp_prev = None
+                    k, deadline, wake, lateness, x_est, stamp_prev = next_tick(
+                        k, t_first, Ts, K, perf, sleep, rec, miss, Ad, Bd, x_est, u_prev, w_hat, stamp_prev)
                     if caught["signal"] is not None:
                         reason = signal_reason(caught["signal"], f"at t = {k * Ts:.2f} s")
                         break
@@ -262,10 +294,9 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                     st = vehicle.poll()
                     t_in = perf()  # the estimate is in hand
                     t_k = k * Ts
+                    x_est, w_hat, stamp_prev = take_state(st, st.values if st is not None else None, k, Ts,
+                                                          fresh, Ad, Bd, x_est, u_prev, w_hat, stamp_prev)
                     if st is not None:
-                        if stamp_prev is not None and abs(st.stamp - stamp_prev - Ts) < 0.5 * Ts:
-                            w_hat = update_model_error(w_hat, st.values, x_est, u_prev, Ad, Bd)
-                        x_est, fresh[k], stamp_prev = st.values.copy(), True, st.stamp
                         if st.armed:
                             vehicle_armed = True
                         elif vehicle_armed:
@@ -274,7 +305,6 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                         failsafe_states += st.failsafe
                         silent = 0
                     else:
-                        x_est, stamp_prev = predict_state(Ad, Bd, x_est, u_prev, w_hat), None
                         silent += 1
                     age = wake - vehicle.latest_time
                     if silent >= safety.state_timeout_periods:
