@@ -297,26 +297,12 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
     ep = VehicleEndpoint(make_vehicle(cfg, seed=seed, ideal=ideal), n, m, Ts, int(failsafe_periods),
                          disarm_after_s)
     rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(7,)))
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind((host, int(port)))
-    except (OSError, OverflowError) as exc:
-        sock.close()
-        why = getattr(exc, "strerror", None) or exc
-        raise ConfigError(f"sitl: cannot listen on {host}:{port}: {why}") from None
-    sock.setblocking(False)
+    sock = open_socket(host, port)
     link.enable_rx_timestamps(sock)
     bound = sock.getsockname()
 
     flag = {"stop": None}
-
-    def _on_signal(signum, frame):
-        flag["stop"] = signal.Signals(signum).name
-
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        for s in (signal.SIGINT, signal.SIGTERM):
-            old[s] = signal.signal(s, _on_signal)
+    old = catch_signals(flag)
     st = Counter()
     out_q: list = []
     in_q: list = []
@@ -332,60 +318,25 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         t0 = clock()
         next_tick = t0 + Ts
         while True:
-            now = clock()
-            if flag["stop"] is None:
-                if stop_event is not None and stop_event.is_set():
-                    flag["stop"] = "stop_event"
-                elif duration is not None and now - t0 >= duration:
-                    flag["stop"] = "duration"
-            if flag["stop"] is not None:
+            if should_stop(flag, stop_event, duration, clock() - t0):
                 break
             # datagrams first: after a stall of this process, the commands that arrived
             # meanwhile take effect at their arrival, before the tick's failsafe check
             counter = _drain(sock, ep, rng, impair_commands, loss, delay, jitter, in_q, st, counter)
             now = clock()
-            while out_q and out_q[0][0] <= now:
-                _, _, data, addr = heapq.heappop(out_q)
-                _sendto(sock, data, addr, st)
+            send_due(sock, out_q, now, st)
             while in_q and in_q[0][0] <= now:
                 t_due, _, data, addr, arrival = heapq.heappop(in_q)
                 ep.on_datagram(data, addr, t_due, arrival)
             if now >= next_tick:
-                for data, addr, is_state in ep.on_tick(now):
-                    if not is_state:
-                        _sendto(sock, data, addr, st)
-                        continue
-                    st["states_sent"] += 1
-                    d = impair(rng, loss, delay, jitter)
-                    if d is None:
-                        st["states_lost_injected"] += 1
-                    elif d > 0:
-                        counter += 1
-                        heapq.heappush(out_q, (now + d, counter, data, addr))
-                    else:
-                        _sendto(sock, data, addr, st)
-                st["ticks"] += 1
-                next_tick += Ts
-                if next_tick <= now:  # woke more than a period late: skip the missed ticks
-                    skipped = int((now - next_tick) // Ts) + 1
-                    st["overruns"] += skipped
-                    next_tick += skipped * Ts
+                next_tick, counter = tick(sock, ep, now, next_tick, Ts, rng, loss, delay, jitter, out_q, st, counter)
                 continue
-            wake = next_tick
-            if out_q:
-                wake = min(wake, out_q[0][0])
-            if in_q:
-                wake = min(wake, in_q[0][0])
-            try:
-                select.select([sock], [], [], max(0.0, wake - now))
-            except InterruptedError:  # pragma: no cover (PEP 475 retries)
-                pass
+            wait(sock, next_tick, out_q, in_q, now)
     finally:
         link.restore_priority(old_sched)
         sock.close()
         gc.unfreeze()
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore_signals(old)
     lat = np.asarray(ep.latency)
     lat_median, lat_p99 = median_p99(lat)
     return {
@@ -403,6 +354,92 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         "duration_s": clock() - t0, "stopped_by": flag["stop"],
         "rt_priority": rt_priority if old_sched is not None else None,
     }
+
+
+def open_socket(host: str, port: int) -> socket.socket:
+    """A non-blocking UDP socket bound to ``host:port`` (ConfigError, naming why, if it cannot be)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((host, int(port)))
+    except (OSError, OverflowError) as exc:
+        sock.close()
+        why = getattr(exc, "strerror", None) or exc
+        raise ConfigError(f"sitl: cannot listen on {host}:{port}: {why}") from None
+    sock.setblocking(False)
+    return sock
+
+
+def catch_signals(flag: dict) -> dict:
+    """SIGINT/SIGTERM set ``flag["stop"]`` to the signal's name (main thread only); the old handlers."""
+    def _on_signal(signum, frame):
+        flag["stop"] = signal.Signals(signum).name
+
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGINT, signal.SIGTERM):
+            old[s] = signal.signal(s, _on_signal)
+    return old
+
+
+def restore_signals(old: dict) -> None:
+    for s, h in old.items():
+        signal.signal(s, h)
+
+
+def should_stop(flag: dict, stop_event, duration: float | None, elapsed: float) -> bool:
+    """Whether the loop ends (a signal, ``stop_event`` set, ``duration`` s elapsed: ``flag["stop"]`` says which)."""
+    if flag["stop"] is None:
+        if stop_event is not None and stop_event.is_set():
+            flag["stop"] = "stop_event"
+        elif duration is not None and elapsed >= duration:
+            flag["stop"] = "duration"
+    return flag["stop"] is not None
+
+
+def send_due(sock: socket.socket, out_q: list, now: float, st: Counter) -> None:
+    """Send the delayed datagrams due by ``now``."""
+    while out_q and out_q[0][0] <= now:
+        _, _, data, addr = heapq.heappop(out_q)
+        _sendto(sock, data, addr, st)
+
+
+def tick(sock: socket.socket, ep, now: float, next_tick: float, Ts: float, rng, loss: float, delay: float,
+         jitter: float, out_q: list, st: Counter, counter: int) -> tuple[float, int]:
+    """One tick of the endpoint: its datagrams sent (states impaired: lost, delayed into ``out_q``);
+    the next tick's time (missed ticks skipped, counted as overruns) and the queue counter."""
+    for data, addr, is_state in ep.on_tick(now):
+        if not is_state:
+            _sendto(sock, data, addr, st)
+            continue
+        st["states_sent"] += 1
+        d = impair(rng, loss, delay, jitter)
+        if d is None:
+            st["states_lost_injected"] += 1
+        elif d > 0:
+            counter += 1
+            heapq.heappush(out_q, (now + d, counter, data, addr))
+        else:
+            _sendto(sock, data, addr, st)
+    st["ticks"] += 1
+    next_tick += Ts
+    if next_tick <= now:  # woke more than a period late: skip the missed ticks
+        skipped = int((now - next_tick) // Ts) + 1
+        st["overruns"] += skipped
+        next_tick += skipped * Ts
+    return next_tick, counter
+
+
+def wait(sock: socket.socket, next_tick: float, out_q: list, in_q: list, now: float) -> None:
+    """Sleep until a datagram arrives, the next tick or the first delayed datagram is due."""
+    wake = next_tick
+    if out_q:
+        wake = min(wake, out_q[0][0])
+    if in_q:
+        wake = min(wake, in_q[0][0])
+    try:
+        select.select([sock], [], [], max(0.0, wake - now))
+    except InterruptedError:  # pragma: no cover (PEP 475 retries)
+        pass
 
 
 def _drain(sock: socket.socket, ep: VehicleEndpoint, rng, impair_commands: bool, loss: float,

@@ -33,11 +33,8 @@ import heapq
 import math
 import os
 import select
-import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from collections import Counter
 from typing import Callable
@@ -48,7 +45,8 @@ from . import vehicles
 from .config import ExperimentConfig
 from .errors import ConfigError, RunTimeFailure
 from .plants import mavlink as mv
-from .sitl import _check, impair
+from .sitl import (_check, _sendto, catch_signals, impair, open_socket, restore_signals, send_due, should_stop,
+                   tick, wait)
 
 SETPOINT_MAX_GAP_S = 0.5  # PX4: setpoints above 2 Hz
 
@@ -278,23 +276,10 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
     Ts = cfg.controller.Ts
     ep = make_endpoint(cfg, seed=seed, ideal=ideal, com_of_loss_t=com_of_loss_t, failsafe=failsafe)
     rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(7,)))
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind((host, int(port)))
-    except (OSError, OverflowError) as exc:
-        sock.close()
-        raise ConfigError(f"sitl: cannot listen on {host}:{port}: {getattr(exc, 'strerror', None) or exc}") from None
-    sock.setblocking(False)
+    sock = open_socket(host, port)
     bound = sock.getsockname()
     flag = {"stop": None}
-
-    def _on_signal(signum, frame):
-        flag["stop"] = signal.Signals(signum).name
-
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        for s in (signal.SIGINT, signal.SIGTERM):
-            old[s] = signal.signal(s, _on_signal)
+    old = catch_signals(flag)
     st: Counter = Counter()
     out_q: list = []
     in_q: list = []
@@ -307,13 +292,7 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         t0 = clock()
         next_tick = t0 + Ts
         while True:
-            now = clock()
-            if flag["stop"] is None:
-                if stop_event is not None and stop_event.is_set():
-                    flag["stop"] = "stop_event"
-                elif duration is not None and now - t0 >= duration:
-                    flag["stop"] = "duration"
-            if flag["stop"] is not None:
+            if should_stop(flag, stop_event, duration, clock() - t0):
                 break
             while True:  # drain
                 try:
@@ -336,43 +315,18 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
                 for reply, to in ep.on_datagram(data, addr, t):
                     _sendto(sock, reply, to, st)
             now = clock()
-            while out_q and out_q[0][0] <= now:
-                _, _, data, addr = heapq.heappop(out_q)
-                _sendto(sock, data, addr, st)
+            send_due(sock, out_q, now, st)
             while in_q and in_q[0][0] <= now:
                 t_due, _, data, addr = heapq.heappop(in_q)
                 for reply, to in ep.on_datagram(data, addr, t_due):
                     _sendto(sock, reply, to, st)
             if now >= next_tick:
-                for data, addr, is_state in ep.on_tick(now):
-                    if not is_state:
-                        _sendto(sock, data, addr, st)
-                        continue
-                    st["states_sent"] += 1
-                    d = impair(rng, loss, delay, jitter)
-                    if d is None:
-                        st["states_lost_injected"] += 1
-                    elif d > 0:
-                        counter += 1
-                        heapq.heappush(out_q, (now + d, counter, data, addr))
-                    else:
-                        _sendto(sock, data, addr, st)
-                st["ticks"] += 1
-                next_tick += Ts
-                if next_tick <= now:
-                    skipped = int((now - next_tick) // Ts) + 1
-                    st["overruns"] += skipped
-                    next_tick += skipped * Ts
+                next_tick, counter = tick(sock, ep, now, next_tick, Ts, rng, loss, delay, jitter, out_q, st, counter)
                 continue
-            wake = min([next_tick] + [q[0][0] for q in (out_q, in_q) if q])
-            try:
-                select.select([sock], [], [], max(0.0, wake - now))
-            except InterruptedError:  # pragma: no cover
-                pass
+            wait(sock, next_tick, out_q, in_q, now)
     finally:
         sock.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore_signals(old)
     return {
         "protocol": "mavlink", "host": bound[0], "port": int(bound[1]), "Ts": Ts,
         "ticks": st["ticks"], "overruns": st["overruns"], "states_sent": st["states_sent"],
@@ -384,13 +338,6 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         "modes": [[round(t - t0, 3), m, a] for t, m, a in ep.mode_log], "armed_s": ep.armed_s,
         "duration_s": clock() - t0, "stopped_by": flag["stop"],
     }
-
-
-def _sendto(sock: socket.socket, data: bytes, addr, st: Counter) -> None:
-    try:
-        sock.sendto(data, addr)
-    except OSError:
-        st["send_errors"] += 1
 
 
 def spawn(config, *args: str, timeout: float = 30.0, **popen) -> tuple[subprocess.Popen, str]:
