@@ -229,3 +229,25 @@ def test_constructor_options_and_messages():
     with pytest.raises(ConfigError, match="^" + re.escape(
             head + "there are 2 constraint instants for s = 4; use solver 'cvxpy'") + "$"):
         gfdg.GFDGSolver(qpf)
+
+
+def test_refinement_on_the_working_set_matches_the_loop_kernel(monkeypatch):
+    """A tolerance below rounding: the exact solution of the working set does not pass the
+    stopping test, so both kernels refine it on W (two rounds); same status, point and dual."""
+    qp = _qp()
+    rng = np.random.default_rng(5)
+    ref, loops = _pair(monkeypatch, qp, tol=1e-17)
+    tight = gfdg.GFDGSolver(qp, backend="numpy", tol=1e-9)
+    for x0 in STATES[:6]:  # the feasible states
+        d = _data(qp, x0, rng)
+        a, b = loops.solve(d), ref.solve(d)
+        assert a.status == b.status  # iteration counts differ: the loop kernel also polishes
+        np.testing.assert_allclose(b.eta_u, a.eta_u, atol=1e-9)
+        np.testing.assert_allclose(b.eta_x, a.eta_x, atol=1e-9)
+        np.testing.assert_allclose(b.dual, a.dual, atol=1e-8 * max(1.0, np.max(np.abs(a.dual))))
+        assert a.residual <= 1e-12 and b.residual <= 1e-12
+        t = tight.solve(d)
+        assert t.status == "optimal"
+        np.testing.assert_allclose(b.eta_u, t.eta_u, atol=1e-9)
+        np.testing.assert_allclose(b.dual, t.dual, atol=1e-7 * max(1.0, np.max(np.abs(t.dual))))
+        assert b.residual <= t.residual + 1e-15
