@@ -401,6 +401,42 @@ def _resolve(host: str, port: int) -> tuple[str, int]:
     return infos[0][4][0], port
 
 
+def drain_newest(vehicle, recv, clock, handle):
+    """Drain ``vehicle``'s socket without blocking; the newest valid state read now, or None.
+
+    ``recv()`` gives ``(data, addr, arrival)``, ``handle(data, addr, arrival, now)`` the valid
+    state or None, ``now`` is ``clock()`` after the read. A refused read counts in
+    ``vehicle.dropped["refused"]``, a state read after another in this drain in
+    ``vehicle.superseded``; the newest sets ``vehicle.latest`` and ``vehicle.latest_time``.
+    """
+    newest = None
+    while True:
+        try:
+            data, addr, arrival = recv()
+        except (BlockingIOError, InterruptedError):
+            break
+        except OSError:  # ECONNREFUSED: an ICMP error for an earlier send
+            vehicle.dropped["refused"] += 1
+            continue
+        now = clock()
+        msg = handle(data, addr, arrival, now)
+        if msg is not None:
+            if newest is not None:
+                vehicle.superseded += 1
+            newest = msg
+            vehicle.latest, vehicle.latest_time = msg, now
+    return newest
+
+
+def wait_readable(sock: socket.socket, timeout: float) -> bool:
+    """Block until ``sock`` is readable or ``timeout`` s pass; False on a closed socket."""
+    try:
+        r, _, _ = select.select([sock], [], [], max(0.0, timeout))
+    except (OSError, ValueError):
+        return False
+    return bool(r)
+
+
 class UdpVehicle:
     """The controller's end of the link to one vehicle at ``udp://HOST:PORT``.
 
@@ -495,31 +531,12 @@ class UdpVehicle:
 
     def poll(self) -> Message | None:
         """Drain the socket without blocking; the newest valid state read now, or None."""
-        newest = None
-        while True:
-            try:
-                data, addr, arrival = recv_datagram(self.sock)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # ECONNREFUSED: an ICMP error for an earlier send
-                self.dropped["refused"] += 1
-                continue
-            now = time.perf_counter()
-            msg = self.handle(data, addr, arrival)
-            if msg is not None:
-                if newest is not None:
-                    self.superseded += 1
-                newest = msg
-                self.latest, self.latest_time = msg, now
-        return newest
+        return drain_newest(self, lambda: recv_datagram(self.sock), time.perf_counter,
+                            lambda data, addr, arrival, now: self.handle(data, addr, arrival))
 
     def wait(self, timeout: float) -> bool:
         """Block until a datagram is readable or ``timeout`` s pass (handshake only)."""
-        try:
-            r, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
-        except (OSError, ValueError):
-            return False
-        return bool(r)
+        return wait_readable(self.sock, timeout)
 
     def stats(self) -> dict:
         """Counters as plain ints: received/dropped by kind, sent, missing, superseded."""

@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import select
 import socket
 import time
 from collections import Counter
@@ -52,6 +51,7 @@ import numpy as np
 
 from .. import frames
 from ..errors import ConfigError
+from .link import drain_newest, wait_readable
 
 G = frames.GRAVITY
 P = np.diag([1.0, -1.0, -1.0])
@@ -478,30 +478,11 @@ class MavlinkVehicle:
 
     def poll(self) -> VehicleState | None:
         """Drain the socket; the newest valid state read now, or None."""
-        newest = None
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(4096)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                self.dropped["refused"] += 1
-                continue
-            now = self.clock()
-            st = self.handle(data, addr, now)
-            if st is not None:
-                if newest is not None:
-                    self.superseded += 1
-                newest = st
-                self.latest, self.latest_time = st, now
-        return newest
+        return drain_newest(self, lambda: (*self.sock.recvfrom(4096), None), self.clock,
+                            lambda data, addr, arrival, now: self.handle(data, addr, now))
 
     def wait(self, timeout: float) -> bool:
-        try:
-            r, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
-        except (OSError, ValueError):
-            return False
-        return bool(r)
+        return wait_readable(self.sock, timeout)
 
     @property
     def mode(self) -> str | None:
