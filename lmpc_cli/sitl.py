@@ -490,10 +490,17 @@ def spawn(config, *args: str, timeout: float = 30.0, **popen) -> tuple[subproces
     RunTimeFailure
         When it does not listen within ``timeout`` s, with what it wrote to stderr.
     """
-    p = subprocess.Popen([sys.executable, "-m", "lmpc_cli", "sitl", "--config", str(config), "--port", "0", *args],
+    return spawn_listening(["--config", str(config), "--port", "0", *args], "udp", "lmpc sitl", timeout, popen)
+
+
+def spawn_listening(cli: list[str], scheme: str, what: str, timeout: float, popen: dict
+                    ) -> tuple[subprocess.Popen, str]:
+    """Start ``lmpc sitl CLI``; (process, ``SCHEME://HOST:PORT``) once its stderr says it listens
+    there (RunTimeFailure, naming ``what`` and quoting its stderr, if not within ``timeout`` s)."""
+    p = subprocess.Popen([sys.executable, "-m", "lmpc_cli", "sitl", *cli],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
     seen, end = "", time.monotonic() + timeout
-    while "\n" not in seen.partition("listening on udp://")[2]:  # the whole line
+    while "\n" not in seen.partition(f"listening on {scheme}://")[2]:  # the whole line
         left = end - time.monotonic()
         r, _, _ = select.select([p.stderr], [], [], max(0.0, left))
         chunk = os.read(p.stderr.fileno(), 4096).decode() if r else ""
@@ -501,6 +508,6 @@ def spawn(config, *args: str, timeout: float = 30.0, **popen) -> tuple[subproces
         if left <= 0 or (r and not chunk):
             p.kill()
             p.communicate()
-            raise RunTimeFailure(f"lmpc sitl did not start: {seen.strip()!r}")
-    url = next(w for w in seen.split() if w.startswith("udp://"))
+            raise RunTimeFailure(f"{what} did not start: {seen.strip()!r}")
+    url = next(w for w in seen.split() if w.startswith(f"{scheme}://"))
     return p, url

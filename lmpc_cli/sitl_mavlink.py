@@ -31,10 +31,7 @@ from __future__ import annotations
 import gc
 import heapq
 import math
-import os
-import select
 import subprocess
-import sys
 import time
 from collections import Counter
 from typing import Callable
@@ -46,7 +43,7 @@ from .config import ExperimentConfig
 from .errors import ConfigError, RunTimeFailure
 from .plants import mavlink as mv
 from .sitl import (_check, _sendto, catch_signals, impair, open_socket, restore_signals, send_due, should_stop,
-                   tick, wait)
+                   spawn_listening, tick, wait)
 
 SETPOINT_MAX_GAP_S = 0.5  # PX4: setpoints above 2 Hz
 
@@ -343,17 +340,5 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
 def spawn(config, *args: str, timeout: float = 30.0, **popen) -> tuple[subprocess.Popen, str]:
     """Start ``lmpc sitl --protocol mavlink --config CONFIG --port 0 ARGS`` as its own process;
     (process, ``mavlink://HOST:PORT``) once it listens (its stdout: the statistics, JSON)."""
-    p = subprocess.Popen([sys.executable, "-m", "lmpc_cli", "sitl", "--protocol", "mavlink", "--config", str(config),
-                          "--port", "0", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
-    seen, end = "", time.monotonic() + timeout
-    while "\n" not in seen.partition("listening on mavlink://")[2]:
-        left = end - time.monotonic()
-        r, _, _ = select.select([p.stderr], [], [], max(0.0, left))
-        chunk = os.read(p.stderr.fileno(), 4096).decode() if r else ""
-        seen += chunk
-        if left <= 0 or (r and not chunk):
-            p.kill()
-            p.communicate()
-            raise RunTimeFailure(f"lmpc sitl --protocol mavlink did not start: {seen.strip()!r}")
-    url = next(w for w in seen.split() if w.startswith("mavlink://"))
-    return p, url
+    return spawn_listening(["--protocol", "mavlink", "--config", str(config), "--port", "0", *args], "mavlink",
+                           "lmpc sitl --protocol mavlink", timeout, popen)
