@@ -45,7 +45,7 @@ from .errors import ConfigError
 from .flight import FlyOptions, Guard, Monitor, Record, open_flight, signal_reason
 from .models import discretize
 from .plants import mavlink as mv
-from .realtime import _figures, next_tick, take_state, tick_phase
+from .realtime import loop_figures, next_tick, take_state, tick_phase
 
 COMMAND_TRIES = 3
 SAFE_MODE_REPEAT = 3
@@ -274,11 +274,8 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
             vehicle.close()
     wall = perf() - wall0
     k_done = rec.k_done
-    sl = slice(0, k_done)
-    extra = _figures(late[sl], step_s[sl], rec.solve_s[sl], miss[sl], fresh[sl], ran[sl], Ts)
+    extra = loop_figures(late, step_s, rec.solve_s, miss, fresh, ran, Ts, k_done, wall, opts.ideal)
     extra.update({
-        "ideal": bool(opts.ideal), "wall_time_s": wall,
-        "realtime_factor": (k_done * Ts) / wall if wall > 0 and k_done else 0.0,
         "protocol": "mavlink2", "phase_ended": phase, "safe_mode": end_mode,
         "acks": json.dumps(acks, sort_keys=True), "vehicle_mode_at_end": str(vehicle_mode),
         "packets_received": int(link_stats["received"].get("odometry", 0)),

@@ -343,10 +343,8 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     wall = perf() - wall0
     k_done = rec.k_done
     sl = slice(0, k_done)
-    extra = _figures(late[sl], step_s[sl], rec.solve_s[sl], miss[sl], fresh[sl], ran[sl], Ts)
+    extra = loop_figures(late, step_s, rec.solve_s, miss, fresh, ran, Ts, k_done, wall, opts.ideal)
     extra.update({
-        "ideal": bool(opts.ideal), "wall_time_s": wall,
-        "realtime_factor": (k_done * Ts) / wall if wall > 0 and k_done else 0.0,
         "protocol_version": VERSION, "vehicle_failsafe_states": int(failsafe_states),
         "rt_priority": -1 if rt_priority is None or old_sched is None else int(rt_priority),
         "packets_received": int(link_stats["received"].get("state", 0)),
@@ -360,6 +358,19 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     dropped = {f"packets_dropped_{r}": int(c) for r, c in link_stats["dropped"].items()}
     return rec.log(plan, plan_sha256, cfg, opts, plant=str(url), solver=solver, reason=reason, extra=extra,
                    extra_after=dropped)
+
+
+def loop_figures(late: np.ndarray, step_s: np.ndarray, solve_s: np.ndarray, miss: np.ndarray,
+                 fresh: np.ndarray, ran: np.ndarray, Ts: float, k_done: int, wall: float, ideal: bool) -> dict:
+    """The timing figures (:func:`_figures`) of the first ``k_done`` steps, then ``ideal``,
+    ``wall_time_s`` (``wall``) and ``realtime_factor`` (flight time over wall time)."""
+    sl = slice(0, k_done)
+    extra = _figures(late[sl], step_s[sl], solve_s[sl], miss[sl], fresh[sl], ran[sl], Ts)
+    extra.update({
+        "ideal": bool(ideal), "wall_time_s": wall,
+        "realtime_factor": (k_done * Ts) / wall if wall > 0 and k_done else 0.0,
+    })
+    return extra
 
 
 def _figures(late: np.ndarray, step_s: np.ndarray, solve_s: np.ndarray, miss: np.ndarray,
