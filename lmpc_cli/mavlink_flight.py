@@ -45,7 +45,7 @@ from .errors import ConfigError
 from .flight import FlyOptions, Guard, Monitor, Record, open_flight, signal_reason
 from .models import discretize
 from .plants import mavlink as mv
-from .realtime import loop_figures, next_tick, take_state, tick_phase
+from .realtime import link_figures, loop_figures, next_tick, take_state, tick_phase
 
 COMMAND_TRIES = 3
 SAFE_MODE_REPEAT = 3
@@ -278,14 +278,8 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
     extra.update({
         "protocol": "mavlink2", "phase_ended": phase, "safe_mode": end_mode,
         "acks": json.dumps(acks, sort_keys=True), "vehicle_mode_at_end": str(vehicle_mode),
-        "packets_received": int(link_stats["received"].get("odometry", 0)),
-        "packets_dropped": int(sum(link_stats["dropped"].values())),
-        "packets_superseded": int(link_stats["superseded"]),
-        "packets_missing": int(link_stats["missing"]),
-        "commands_sent": int(link_stats["sent"].get("setpoint", 0)),
-        "heartbeats_sent": int(link_stats["sent"].get("heartbeat", 0)),
+        **link_figures(link_stats, "odometry", "setpoint"),
         "heartbeats_received": int(link_stats["received"].get("heartbeat", 0)),
-        "link_stats": json.dumps(link_stats, sort_keys=True),
     })
     dropped = {f"packets_dropped_{r}": int(c) for r, c in link_stats["dropped"].items()}
     return rec.log(plan, plan_sha256, cfg, opts, plant=str(url), solver=solver, reason=reason, extra=extra,

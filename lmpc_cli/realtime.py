@@ -347,17 +347,26 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     extra.update({
         "protocol_version": VERSION, "vehicle_failsafe_states": int(failsafe_states),
         "rt_priority": -1 if rt_priority is None or old_sched is None else int(rt_priority),
-        "packets_received": int(link_stats["received"].get("state", 0)),
-        "packets_dropped": int(sum(link_stats["dropped"].values())),
-        "packets_missing": int(link_stats["missing"]),
-        "packets_superseded": int(link_stats["superseded"]),
-        "commands_sent": int(link_stats["sent"].get("command", 0)),
-        "heartbeats_sent": int(link_stats["sent"].get("heartbeat", 0)),
-        "link_stats": json.dumps(link_stats, sort_keys=True),
     })
+    extra.update(link_figures(link_stats, "state", "command"))
     dropped = {f"packets_dropped_{r}": int(c) for r, c in link_stats["dropped"].items()}
     return rec.log(plan, plan_sha256, cfg, opts, plant=str(url), solver=solver, reason=reason, extra=extra,
                    extra_after=dropped)
+
+
+def link_figures(link_stats: dict, state_kind: str, command_kind: str) -> dict:
+    """The link counters of a flight's ``extra`` from the vehicle's ``stats()``: states received
+    (messages of ``state_kind``), datagrams dropped, missing and superseded, commands
+    (``command_kind``) and heartbeats sent, and the whole ``link_stats`` as JSON."""
+    return {
+        "packets_received": int(link_stats["received"].get(state_kind, 0)),
+        "packets_dropped": int(sum(link_stats["dropped"].values())),
+        "packets_missing": int(link_stats["missing"]),
+        "packets_superseded": int(link_stats["superseded"]),
+        "commands_sent": int(link_stats["sent"].get(command_kind, 0)),
+        "heartbeats_sent": int(link_stats["sent"].get("heartbeat", 0)),
+        "link_stats": json.dumps(link_stats, sort_keys=True),
+    }
 
 
 def loop_figures(late: np.ndarray, step_s: np.ndarray, solve_s: np.ndarray, miss: np.ndarray,
