@@ -225,6 +225,22 @@ class Monitor:
         return None
 
 
+def checked_step(rec: "Record", monitor: Monitor, k: int, x: np.ndarray, t_in: float) -> tuple[np.ndarray, str | None]:
+    """Step ``k`` of a real-time loop from the estimate ``x`` in hand since ``t_in`` (the
+    clock's time): the estimate checked, the controller's step recorded, the flight's checks
+    after it. Returns the input to send and None, or the reason the flight ends here (then
+    nothing is to be sent, and ``step_s[k]`` is the time to that decision)."""
+    reason = monitor.estimate(x, k)
+    if reason is not None:
+        return x, reason
+    u, _ = rec.solve(k, x)
+    rec.k_done = k + 1
+    reason = monitor.solved(x, rec.converged[k], k)
+    if reason is not None:
+        rec.step_s[k] = rec.clock() - t_in
+    return u, reason
+
+
 # ----------------------------------------------------------------------------- the record
 
 class Record:

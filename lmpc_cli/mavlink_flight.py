@@ -42,7 +42,7 @@ from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .controllers import make as make_controller
 from .errors import ConfigError
-from .flight import FlyOptions, Guard, Monitor, Record, open_flight, signal_reason
+from .flight import FlyOptions, Guard, Monitor, Record, checked_step, open_flight, signal_reason
 from .models import discretize
 from .plants import mavlink as mv
 from .realtime import link_figures, loop_figures, next_tick, take_state, tick_phase
@@ -135,7 +135,7 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
     Ad, Bd, _ = discretize(model.A, model.B, model.G, Ts)
     monitor = Monitor(cfg, plan)
     rec = Record(plan, tracker, clock=clock)
-    conv, step_s, miss, fresh = rec.converged, rec.step_s, rec.deadline_miss, rec.fresh
+    step_s, miss, fresh = rec.step_s, rec.deadline_miss, rec.fresh
     late = np.zeros(K)
     ran = np.zeros(K, dtype=bool)
     reason, phase = "", "connect"
@@ -232,14 +232,8 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
                     if wake - vehicle.heartbeat_time > vehicle_heartbeat_timeout_s:
                         reason = f"no heartbeat from the vehicle for {vehicle_heartbeat_timeout_s:g} s at t = {t_k:.2f} s"
                         break
-                    reason = monitor.estimate(x_est, k)
+                    u, reason = checked_step(rec, monitor, k, x_est, t_in)
                     if reason is not None:
-                        break
-                    u, _ = rec.solve(k, x_est)
-                    rec.k_done = k + 1
-                    reason = monitor.solved(x_est, conv[k], k)
-                    if reason is not None:
-                        step_s[k] = perf() - t_in
                         break
                     vehicle.send_setpoint(u)
                     t_out = perf()

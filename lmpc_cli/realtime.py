@@ -62,7 +62,7 @@ from .artifacts import Flight, Plan
 from .config import ExperimentConfig
 from .controllers import make as make_controller
 from .estimate import predict_state, update_model_error
-from .flight import FlyOptions, Guard, Monitor, Record, open_flight, signal_reason
+from .flight import FlyOptions, Guard, Monitor, Record, checked_step, open_flight, signal_reason
 from .models import discretize
 from .plants.link import VERSION, UdpVehicle, parse_url, restore_priority, set_realtime_priority
 
@@ -246,7 +246,7 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
     Ad, Bd, _ = discretize(model.A, model.B, model.G, Ts)  # the state predictor
     monitor = Monitor(cfg, plan)
     rec = Record(plan, tracker, clock=clock)
-    conv, step_s = rec.converged, rec.step_s
+    step_s = rec.step_s
     miss, fresh = rec.deadline_miss, rec.fresh
     late = np.zeros(K)
     ran = np.zeros(K, dtype=bool)  # the step was computed (not skipped after a late wake-up)
@@ -311,14 +311,8 @@ def fly_udp(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOption
                         reason = (f"no fresh state from the vehicle at {silent} consecutive ticks (the newest is "
                                   f"{age / Ts:.1f} periods old) at t = {t_k:.2f} s")
                         break
-                    reason = monitor.estimate(x_est, k)
+                    u, reason = checked_step(rec, monitor, k, x_est, t_in)
                     if reason is not None:
-                        break
-                    u, _ = rec.solve(k, x_est)
-                    rec.k_done = k + 1
-                    reason = monitor.solved(x_est, conv[k], k)
-                    if reason is not None:
-                        step_s[k] = perf() - t_in
                         break
                     vehicle.send_command(u, armed=True)
                     t_out = perf()

@@ -3,6 +3,7 @@ vector (:class:`StatePlant`: :class:`lmpc_cli.vehicles.linear.LinearPlant`, the 
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Protocol
 
 import numpy as np
@@ -51,3 +52,10 @@ class StatePlant:
     def t(self) -> float:
         """Time since reset, s."""
         return self._t
+
+
+def resolved_fields(settings: Any, vectors: tuple[str, ...] = ()) -> dict:
+    """A simulation section's dataclass as plain Python, YAML-ready (the config's resolved
+    section): the fields named in ``vectors`` as lists, every other as a float."""
+    return {f.name: (list(getattr(settings, f.name)) if f.name in vectors else float(getattr(settings, f.name)))
+            for f in dataclasses.fields(settings)}

@@ -33,7 +33,7 @@ from .. import frames
 from ..errors import ConfigError, LmpcError, RunTimeFailure
 from ..models import LinearModel, make_model
 from ..validate import as_array, check_keys, nonnegative, positive
-from .plant import StatePlant
+from .plant import StatePlant, resolved_fields
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz")
 STATE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s")
@@ -78,8 +78,7 @@ class SimConfig:
 
     def resolved(self) -> dict:
         """All fields as plain Python, YAML-ready (the config's resolved section)."""
-        return {f.name: (list(getattr(self, f.name)) if f.name == "disturbance" else float(getattr(self, f.name)))
-                for f in dataclasses.fields(self)}
+        return resolved_fields(self, ("disturbance",))
 
 
 class Simulator(StatePlant):

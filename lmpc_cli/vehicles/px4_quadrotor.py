@@ -75,7 +75,7 @@ from .. import frames
 from ..errors import ConfigError, LmpcError, RunTimeFailure
 from ..models import LinearModel, make_model
 from ..validate import as_array, check_keys, nonnegative, positive
-from .plant import StatePlant
+from .plant import StatePlant, resolved_fields
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw")
 STATE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "rad", "rad", "rad")
@@ -162,8 +162,7 @@ class SimConfig:
     noise_attitude: float = 1e-3
 
     def resolved(self) -> dict:
-        return {f.name: (list(getattr(self, f.name)) if f.name == "wind" else float(getattr(self, f.name)))
-                for f in dataclasses.fields(self)}
+        return resolved_fields(self, ("wind",))
 
 
 class Simulator(StatePlant):
