@@ -304,34 +304,20 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
     flag = {"stop": None}
     old = catch_signals(flag)
     st = Counter()
-    out_q: list = []
-    in_q: list = []
-    counter = 0
-    clock = time.perf_counter
     gc.collect()
     gc.freeze()
-    t0 = clock()
     old_sched = link.set_realtime_priority(rt_priority)
+
+    def deliver(entry: tuple) -> None:
+        t_due, _, data, addr, arrival = entry
+        ep.on_datagram(data, addr, t_due, arrival)
+
+    clock = time.perf_counter
     try:
-        if ready is not None:
-            ready(bound[0], bound[1])
-        t0 = clock()
-        next_tick = t0 + Ts
-        while True:
-            if should_stop(flag, stop_event, duration, clock() - t0):
-                break
-            # datagrams first: after a stall of this process, the commands that arrived
-            # meanwhile take effect at their arrival, before the tick's failsafe check
-            counter = _drain(sock, ep, rng, impair_commands, loss, delay, jitter, in_q, st, counter)
-            now = clock()
-            send_due(sock, out_q, now, st)
-            while in_q and in_q[0][0] <= now:
-                t_due, _, data, addr, arrival = heapq.heappop(in_q)
-                ep.on_datagram(data, addr, t_due, arrival)
-            if now >= next_tick:
-                next_tick, counter = tick(sock, ep, now, next_tick, Ts, rng, loss, delay, jitter, out_q, st, counter)
-                continue
-            wait(sock, next_tick, out_q, in_q, now)
+        t0 = serve_loop(sock, ep, Ts, ready, flag, stop_event, duration, rng, loss, delay, jitter, st,
+                   lambda in_q, counter: _drain(sock, ep, rng, impair_commands, loss, delay, jitter, in_q, st,
+                                                counter),
+                   deliver)
     finally:
         link.restore_priority(old_sched)
         sock.close()
@@ -384,6 +370,41 @@ def catch_signals(flag: dict) -> dict:
 def restore_signals(old: dict) -> None:
     for s, h in old.items():
         signal.signal(s, h)
+
+
+def serve_loop(sock: socket.socket, ep, Ts: float, ready, flag: dict, stop_event, duration: float | None, rng,
+               loss: float, delay: float, jitter: float, st: Counter,
+               receive: Callable[[list, int], int], deliver: Callable[[tuple], None]) -> float:
+    """A simulated vehicle's socket loop (UDP and MAVLink alike), until :func:`should_stop`;
+    returns the loop's start time (``time.perf_counter``).
+
+    Each turn: ``receive(in_q, counter) -> counter`` reads the socket first (after a stall of
+    this process, the commands that arrived meanwhile take effect at their arrival, before the
+    tick's failsafe check; impaired commands are delayed into ``in_q``), then the delayed
+    datagrams due are sent (:func:`send_due`), the delayed commands due handed to
+    ``deliver(entry)``, the endpoint ticked once a period (:func:`tick`), and the loop waits
+    (:func:`wait`). ``ready(host, port)`` is called once before the first turn.
+    """
+    out_q: list = []
+    in_q: list = []
+    counter = 0
+    clock = time.perf_counter
+    if ready is not None:
+        host, port = sock.getsockname()[:2]
+        ready(host, port)
+    t0 = clock()
+    next_tick = t0 + Ts
+    while not should_stop(flag, stop_event, duration, clock() - t0):
+        counter = receive(in_q, counter)
+        now = clock()
+        send_due(sock, out_q, now, st)
+        while in_q and in_q[0][0] <= now:
+            deliver(heapq.heappop(in_q))
+        if now >= next_tick:
+            next_tick, counter = tick(sock, ep, now, next_tick, Ts, rng, loss, delay, jitter, out_q, st, counter)
+            continue
+        wait(sock, next_tick, out_q, in_q, now)
+    return t0
 
 
 def should_stop(flag: dict, stop_event, duration: float | None, elapsed: float) -> bool:
@@ -457,15 +478,26 @@ def _drain(sock: socket.socket, ep: VehicleEndpoint, rng, impair_commands: bool,
             continue
         t = min(max(arrival - offset, ep.integrated_to), time.perf_counter())
         if impair_commands:
-            d = impair(rng, loss, delay, jitter)
-            if d is None:
-                st["commands_lost_injected"] += 1
-                continue
-            if d > 0:
-                counter += 1
-                heapq.heappush(in_q, (t + d, counter, data, addr, arrival + d))
+            taken, counter = impair_command(rng, loss, delay, jitter, in_q, st, counter,
+                                            lambda d, c: (t + d, c, data, addr, arrival + d))
+            if taken:
                 continue
         ep.on_datagram(data, addr, t, arrival)
+
+
+def impair_command(rng, loss: float, delay: float, jitter: float, in_q: list, st: Counter, counter: int,
+                   entry: Callable[[float, int], tuple]) -> tuple[bool, int]:
+    """A received command impaired (:func:`impair`): lost (counted), or delayed by d into ``in_q``
+    as ``entry(d, counter)``; returns (taken, counter): taken if it does not act now."""
+    d = impair(rng, loss, delay, jitter)
+    if d is None:
+        st["commands_lost_injected"] += 1
+        return True, counter
+    if d > 0:
+        counter += 1
+        heapq.heappush(in_q, entry(d, counter))
+        return True, counter
+    return False, counter
 
 
 def _sendto(sock: socket.socket, data: bytes, addr, st: Counter) -> None:

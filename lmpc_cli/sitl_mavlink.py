@@ -29,7 +29,6 @@ real time; the wire is :mod:`lmpc_cli.plants.mavlink`. It accepts only what PX4 
 from __future__ import annotations
 
 import gc
-import heapq
 import math
 import subprocess
 import time
@@ -42,8 +41,8 @@ from . import vehicles
 from .config import ExperimentConfig
 from .errors import ConfigError, RunTimeFailure
 from .plants import mavlink as mv
-from .sitl import (_check, _sendto, catch_signals, impair, open_socket, restore_signals, send_due, should_stop,
-                   spawn_listening, tick, wait)
+from .sitl import (_check, _sendto, catch_signals, impair_command, open_socket, restore_signals, serve_loop,
+                   spawn_listening)
 
 SETPOINT_MAX_GAP_S = 0.5  # PX4: setpoints above 2 Hz
 
@@ -278,49 +277,35 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
     flag = {"stop": None}
     old = catch_signals(flag)
     st: Counter = Counter()
-    out_q: list = []
-    in_q: list = []
-    counter = 0
     clock = time.perf_counter
     gc.collect()
-    try:
-        if ready is not None:
-            ready(bound[0], bound[1])
-        t0 = clock()
-        next_tick = t0 + Ts
-        while True:
-            if should_stop(flag, stop_event, duration, clock() - t0):
+
+    def receive(in_q: list, counter: int) -> int:
+        while True:  # drain
+            try:
+                data, addr = sock.recvfrom(4096)
+            except (BlockingIOError, InterruptedError):
                 break
-            while True:  # drain
-                try:
-                    data, addr = sock.recvfrom(4096)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    ep.dropped["refused"] += 1
-                    continue
-                t = clock()
-                if impair_commands:
-                    d = impair(rng, loss, delay, jitter)
-                    if d is None:
-                        st["commands_lost_injected"] += 1
-                        continue
-                    if d > 0:
-                        counter += 1
-                        heapq.heappush(in_q, (t + d, counter, data, addr))
-                        continue
-                for reply, to in ep.on_datagram(data, addr, t):
-                    _sendto(sock, reply, to, st)
-            now = clock()
-            send_due(sock, out_q, now, st)
-            while in_q and in_q[0][0] <= now:
-                t_due, _, data, addr = heapq.heappop(in_q)
-                for reply, to in ep.on_datagram(data, addr, t_due):
-                    _sendto(sock, reply, to, st)
-            if now >= next_tick:
-                next_tick, counter = tick(sock, ep, now, next_tick, Ts, rng, loss, delay, jitter, out_q, st, counter)
+            except OSError:
+                ep.dropped["refused"] += 1
                 continue
-            wait(sock, next_tick, out_q, in_q, now)
+            t = clock()
+            if impair_commands:
+                taken, counter = impair_command(rng, loss, delay, jitter, in_q, st, counter,
+                                                lambda d, c: (t + d, c, data, addr))
+                if taken:
+                    continue
+            for reply, to in ep.on_datagram(data, addr, t):
+                _sendto(sock, reply, to, st)
+        return counter
+
+    def deliver(entry: tuple) -> None:
+        t_due, _, data, addr = entry
+        for reply, to in ep.on_datagram(data, addr, t_due):
+            _sendto(sock, reply, to, st)
+
+    try:
+        t0 = serve_loop(sock, ep, Ts, ready, flag, stop_event, duration, rng, loss, delay, jitter, st, receive, deliver)
     finally:
         sock.close()
         restore_signals(old)
