@@ -8,6 +8,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..errors import LmpcError
+
 
 class Plant(Protocol):
     """What a flight loop steps (the state and input in the model's order, units, deviations)."""
@@ -34,6 +36,14 @@ class StatePlant:
     _t: float
     noise_std: np.ndarray
     rng: np.random.Generator
+
+    def _start(self, x0: Any, n: int, m: int) -> None:
+        """Reset to ``x0`` ((n,), zeros if None) with no input at t = 0; LmpcError for another shape."""
+        self._x = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
+        if self._x.shape != (n,):
+            raise LmpcError(f"expected x0 of shape ({n},), got {self._x.shape}")
+        self._u = np.zeros(m)
+        self._t = 0.0
 
     def measure(self) -> np.ndarray:
         """The state plus white noise, the state's units."""

@@ -30,7 +30,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .. import frames
-from ..errors import ConfigError, LmpcError, RunTimeFailure
+from ..errors import ConfigError, RunTimeFailure
 from ..models import LinearModel, make_model
 from ..validate import as_array, check_keys, nonnegative, positive
 from .plant import StatePlant, resolved_fields
@@ -92,11 +92,7 @@ class Simulator(StatePlant):
         self.reset()
 
     def reset(self, x0: np.ndarray | None = None) -> None:
-        self._x = np.zeros(6) if x0 is None else np.array(x0, dtype=float)
-        if self._x.shape != (6,):
-            raise LmpcError(f"expected x0 of shape (6,), got {self._x.shape}")
-        self._u = np.zeros(3)
-        self._t = 0.0
+        self._start(x0, 6, 3)
 
     def _rhs(self, x: np.ndarray, a: np.ndarray) -> np.ndarray:
         v = x[3:6]

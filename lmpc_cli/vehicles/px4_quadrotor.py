@@ -72,7 +72,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .. import frames
-from ..errors import ConfigError, LmpcError, RunTimeFailure
+from ..errors import ConfigError, RunTimeFailure
 from ..models import LinearModel, make_model
 from ..validate import as_array, check_keys, nonnegative, positive
 from .plant import StatePlant, resolved_fields
@@ -182,12 +182,8 @@ class Simulator(StatePlant):
         self.reset()
 
     def reset(self, x0: np.ndarray | None = None) -> None:
-        self._x = np.zeros(9) if x0 is None else np.array(x0, dtype=float)
-        if self._x.shape != (9,):
-            raise LmpcError(f"expected x0 of shape (9,), got {self._x.shape}")
+        self._start(x0, 9, 4)
         self._r = 0.0
-        self._u = np.zeros(4)
-        self._t = 0.0
 
     def thrust_acceleration(self, thrust_dev: float) -> float:
         """Body-z acceleration, m/s^2, from a thrust deviation through PX4's normalized thrust."""
