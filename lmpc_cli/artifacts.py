@@ -786,6 +786,9 @@ class Flight:
     config_yaml: str
     model: LinearModel | None = None
     extra: dict = dataclasses.field(default_factory=dict)
+    #: (K, m) the controller's first input before clipping (deviation from hover); None for a
+    #: log written before the dataset ``u_commanded`` existed
+    u_cmd: np.ndarray | None = None
 
     @property
     def n_nonconverged(self) -> int:
@@ -813,6 +816,9 @@ def write_flight(path: str | Path, fl: Flight, model: LinearModel,
         _ds(f, "t", fl.t, "s")
         _ds(f, "x", fl.x, units_x, description="state estimate used by the controller (absolute)")
         _ds(f, "u", fl.u, units_u, description="input deviation from hover applied")
+        if fl.u_cmd is not None:
+            _ds(f, "u_commanded", fl.u_cmd, units_u,
+                description="the controller's first input before clipping, deviation from hover")
         _ds(f, "x_ref", fl.x_ref, units_x)
         _ds(f, "u_ref", fl.u_ref, units_u)
         if fl.x_true is not None:
@@ -847,7 +853,8 @@ def read_flight(path: str | Path) -> Flight:
         ds["u"] = _dataset(f, "u", path, (K, m))
         n, m = ds["x"].shape[1], ds["u"].shape[1]
         ds.update(x_ref=_dataset(f, "x_ref", path, (K, n)), u_ref=_dataset(f, "u_ref", path, (K, m)),
-                  x_true=_dataset(f, "x_true", path, (K, n), required=False))
+                  x_true=_dataset(f, "x_true", path, (K, n), required=False),
+                  u_cmd=_dataset(f, "u_commanded", path, (K, m), required=False))
         g = _group(f, "timing", path)
         ds.update(solve_s=_dataset(g, "solve_s", path, (K,)), iterations=_dataset(g, "iterations", path, (K,), "int"),
                   step_s=_dataset(g, "step_s", path, (K,)),
@@ -863,7 +870,7 @@ def read_flight(path: str | Path) -> Flight:
     return Flight(attrs["plan_sha256"], attrs["plant"], attrs["controller"], attrs["solver"], seed, trial,
                   attrs["status"], attrs["status_reason"], a["t"], a["x"], a["u"], a["x_ref"], a["u_ref"],
                   a["x_true"], a["solve_s"], a["iterations"], a["step_s"], a["deadline_miss"], conv, config_yaml,
-                  model, extra)
+                  model, extra, a["u_cmd"])
 
 
 # ----------------------------------------------------------------------------- learned

@@ -15,8 +15,11 @@ topic                         schema                           content, per step
                                                                one field per state (model units)
 ``/state/true``               ``lmpc.State``                   the simulator's true state (sim only)
 ``/reference``                ``lmpc.State``                   the plan's state at the step
-``/input/applied``            ``lmpc.Input``                   the input the log calls applied,
-                                                               deviation from hover (model units)
+``/input/applied``            ``lmpc.Input``                   the input applied (sent to the
+                                                               vehicle), deviation from hover
+                                                               (model units)
+``/input/commanded``          ``lmpc.Input``                   the controller's first input before
+                                                               clipping to the box (the same units)
 ``/input/reference``          ``lmpc.Input``                   the plan's input
 ``/pose``, ``/reference/pose`` ``foxglove.PoseInFrame``        position and attitude quaternion (frame
                                                                ``world``), when the model has x, y, z
@@ -33,9 +36,8 @@ A plan (``lmpc.plan``) gives ``/plan/state``, ``/plan/input`` and ``/plan/desire
 desired samples, null where unspecified); a learned file (``lmpc.learned``) the posterior
 mean of the disturbance, ``/learned/disturbance`` (``v0`` .. , the columns of G), and its
 standard deviation, ``/learned/disturbance_std``, every Ts. Non-finite numbers are written as ``null``
-(JSON has no NaN). The log has no separate commanded input (the controller's command before
-the plant's clipping is summarized only, ``steps_clipped_pct``): ``/input/commanded`` is
-written only for a log that has one.
+(JSON has no NaN). A log written before the ``u_commanded`` dataset existed has no
+``/input/commanded`` channel.
 """
 
 from __future__ import annotations
@@ -145,9 +147,8 @@ def _flight_channels(fl) -> list:
         out.append(_series("/state/true", "lmpc.State", t, fl.x_true, sn, su))
     out.append(_series("/reference", "lmpc.State", t, fl.x_ref, sn, su))
     out.append(_series("/input/applied", "lmpc.Input", t, fl.u, inn, iu))
-    u_cmd = getattr(fl, "u_cmd", None)
-    if u_cmd is not None:
-        out.append(_series("/input/commanded", "lmpc.Input", t, u_cmd, inn, iu))
+    if fl.u_cmd is not None:
+        out.append(_series("/input/commanded", "lmpc.Input", t, fl.u_cmd, inn, iu))
     out.append(_series("/input/reference", "lmpc.Input", t, fl.u_ref, inn, iu))
     for topic, x in (("/pose", fl.x_flown), ("/reference/pose", fl.x_ref)):
         p = _poses(topic, t, x, sn)

@@ -135,7 +135,7 @@ def setup_fault_flight(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts
         t=plan.t[:0].copy(), x=empty, u=np.zeros((0, m)), x_ref=empty, u_ref=np.zeros((0, m)), x_true=empty,
         solve_s=np.zeros(0), iterations=np.zeros(0, dtype=np.int64), step_s=np.zeros(0),
         deadline_miss=np.zeros(0, dtype=bool), converged=np.zeros(0, dtype=bool), config_yaml=cfg.to_yaml(),
-        model=plan.model, extra={"ideal": bool(opts.ideal)})
+        model=plan.model, extra={"ideal": bool(opts.ideal)}, u_cmd=np.zeros((0, m)))
 
 
 def controller_facts(controller) -> dict:
@@ -309,7 +309,7 @@ class Record:
             u_ref=ctl.u_ref[sl].copy(), x_true=None if self.x_true is None else self.x_true[sl],
             solve_s=self.solve_s[sl], iterations=self.iterations[sl], step_s=self.step_s[sl],
             deadline_miss=self.deadline_miss[sl], converged=self.converged[sl], config_yaml=cfg.to_yaml(),
-            model=plan.model, extra=extra)
+            model=plan.model, extra=extra, u_cmd=self.u_cmd[sl])
 
 
 # ----------------------------------------------------------------------------- ending a flight

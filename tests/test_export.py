@@ -53,7 +53,7 @@ def test_flight_channels_schemas_and_values(flight):
     export(flight / "flight.h5", out)
     fl = read_flight(flight / "flight.h5")
     ch = _read(out)
-    expect = {"/state", "/state/true", "/reference", "/input/applied", "/input/reference", "/pose",
+    expect = {"/state", "/state/true", "/reference", "/input/applied", "/input/commanded", "/input/reference", "/pose",
               "/reference/pose", "/timing", "/link", "/flight"}
     assert set(ch) == expect
     for topic, c in ch.items():
@@ -68,6 +68,7 @@ def test_flight_channels_schemas_and_values(flight):
     for topic, arr, names in (("/state", fl.x, fl.model.state_names), ("/state/true", fl.x_true, fl.model.state_names),
                               ("/reference", fl.x_ref, fl.model.state_names),
                               ("/input/applied", fl.u, fl.model.input_names),
+                              ("/input/commanded", fl.u_cmd, fl.model.input_names),
                               ("/input/reference", fl.u_ref, fl.model.input_names)):
         assert len(ch[topic]["msgs"]) == K
         for i, n in enumerate(names):

@@ -63,7 +63,7 @@ def tiny_flight() -> art.Flight:
                       RNG.normal(size=(K, 2)), RNG.normal(size=(K, 1)), RNG.normal(size=(K, 2)),
                       RNG.normal(size=(K, 1)), RNG.normal(size=(K, 2)), np.full(K, 1e-5), np.ones(K, int),
                       np.full(K, 2e-5), np.zeros(K, bool), np.ones(K, bool), "name: tiny\n", MODEL,
-                      {"ideal": False, "wall_time_s": 0.1, "link_stats": "{}"})
+                      {"ideal": False, "wall_time_s": 0.1, "link_stats": "{}"}, RNG.normal(size=(K, 1)))
 
 
 def tiny_learned() -> art.Learned:
@@ -298,7 +298,7 @@ DATASETS = {
     "plan": ["model/A", "model/B", "model/G", "model/u_min", "model/u_max", "model/u_hover", "basis/t_constraints",
              "plan/eta_x", "plan/eta_u", "plan/eta_v", "plan/x_b", "plan/t", "plan/x", "plan/u", "desired/t",
              "desired/x", "desired/weight"],
-    "flight": ["t", "x", "u", "x_ref", "u_ref", "x_true", "timing/solve_s", "timing/iterations", "timing/step_s",
+    "flight": ["t", "x", "u", "u_commanded", "x_ref", "u_ref", "x_true", "timing/solve_s", "timing/iterations", "timing/step_s",
                "timing/deadline_miss", "converged", "model/A", "model/u_hover"],
     "learned": ["model/G", "kf/v_mean", "kf/v_var", "eta_v"],
 }

@@ -141,6 +141,7 @@ def test_flight_log_records_the_online_problem_and_the_box(tmp_path, short_circl
     k0 = 50
     assert np.all(fl.iterations[k0:k0 + 7] == 0) and fl.iterations[k0 - 1] > 0 and fl.iterations[k0 + 7] > 0
     assert np.all(fl.u[k0:k0 + 7] == fl.u[k0 - 1])  # the command in force, held
+    assert np.all(fl.u_cmd[k0:k0 + 7] == fl.u[k0 - 1])  # and logged as the command of the held steps
     assert not np.all(fl.u[k0 + 7] == fl.u[k0 - 1])
     r = CliRunner().invoke(app, ["fly", str(plan), "-o", str(tmp_path / "f2.h5"), "--hold", "0.5"])
     assert r.exit_code == 2 and "--hold: expected T0:N" in r.output
@@ -278,8 +279,27 @@ def test_saturating_fast_circle_tracks_within_1_2x_of_dmpc(tmp_path):
         rms[name] = tracking_errors(fl, plan)["rms_des_m"]
         if name == "pmpc":
             assert fl.extra["steps_at_box_pct"] > 5  # the box does bind
+        if name == "paper":  # Gauss-Laguerre instants leave u(0) unconstrained: clipped commands
+            _check_commanded_input(fl, plan, tmp_path / "fast.h5")
     assert rms["pmpc"] <= 1.2 * rms["dmpc-osqp"], rms
     assert rms["paper"] > 2 * rms["dmpc-osqp"], rms
+
+
+def _check_commanded_input(fl, plan, path):
+    """The log's commanded input u_commanded (the controller's u(0) before clipping): the applied
+    input is it clipped to the box, it leaves the box on the steps the summary counts, its largest
+    violation is the summary's, and it survives the HDF5 round trip bit for bit."""
+    from lmpc_cli import artifacts as art
+    lo, hi = plan.model.u_min, plan.model.u_max
+    # the solver's u0 and the Tracker's (I_m kron tau(0))^T eta_u are two roundings of one product
+    np.testing.assert_allclose(fl.u, np.clip(fl.u_cmd, lo, hi), rtol=0, atol=1e-12)
+    outside = np.any((fl.u_cmd < lo - 1e-9 * np.max(hi - lo)) | (fl.u_cmd > hi + 1e-9 * np.max(hi - lo)), axis=1)
+    assert outside.any()
+    assert fl.extra["steps_clipped_pct"] == pytest.approx(100 * outside.mean())
+    viol = np.max(np.maximum(fl.u_cmd - hi, lo - fl.u_cmd))
+    assert fl.extra["commanded_violation"] == pytest.approx(viol)
+    art.write_flight(path, fl, plan.model)
+    np.testing.assert_array_equal(art.read_flight(path).u_cmd, fl.u_cmd)
 
 
 def test_early_stall_costs_little_and_leaves_no_second_equilibrium(circle):
