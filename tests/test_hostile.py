@@ -299,8 +299,7 @@ DATASETS = {
              "plan/eta_x", "plan/eta_u", "plan/eta_v", "plan/x_b", "plan/t", "plan/x", "plan/u", "desired/t",
              "desired/x", "desired/weight"],
     "flight": ["t", "x", "u", "u_commanded", "x_ref", "u_ref", "x_true", "timing/solve_s", "timing/iterations",
-               "timing/step_s",
-               "timing/deadline_miss", "converged", "model/A", "model/u_hover"],
+               "timing/step_s", "timing/deadline_miss", "converged", "model/A", "model/u_hover"],
     "learned": ["model/G", "kf/v_mean", "kf/v_var", "eta_v"],
 }
 GROUPS = {"plan": ["model", "basis", "plan", "desired", "plan/stats"], "flight": ["timing", "model"],
