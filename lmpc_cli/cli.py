@@ -34,6 +34,7 @@ from .metrics import (disturbance_figures, disturbance_units, display_unit, flig
 from .export import FORMATS as EXPORT_FORMATS
 from .export import export as run_export
 from .sitl import serve
+from .plants import mavlink as mv
 from .sitl_mavlink import serve as serve_mavlink
 from .sweep import SweepProgress, run_sweep
 from .solvers import SOLVERS
@@ -202,7 +203,8 @@ def fly(
         help="Config for the simulator and controller (default: the one embedded in the plan).")] = None,
     ideal: Annotated[bool, typer.Option(help="No repeatable disturbance and no noise.")] = False,
     rt_priority: Annotated[Optional[int], typer.Option(min=1, max=99, help="SCHED_FIFO priority of the "
-                                                                             "udp:// loop, if permitted.")] = None,
+                                                                             "udp:// or mavlink:// loop, if "
+                                                                             "permitted (recorded in the log).")] = None,
     handshake_timeout: Annotated[float, typer.Option(min=0.1, help="Seconds to wait for the vehicle's "
                                                                     "first state (udp://).")] = 3.0,
     hold: Annotated[Optional[str], typer.Option(
@@ -211,6 +213,16 @@ def fly(
     aborted_out: Annotated[Optional[Path], typer.Option(
         help="Write the log of an aborted flight here instead of to -o, and remove -o: -o then only "
              "ever holds a completed flight (make trials: flight.aborted.h5).")] = None,
+    autopilot: Annotated[Optional[str], typer.Option(help="mavlink://: 'px4' (offboard, docs/px4.md) or "
+                                                          "'ardupilot' (GUIDED_NOGPS, docs/ardupilot.md); "
+                                                          "default px4.")] = None,
+    safe_mode: Annotated[Optional[str], typer.Option(help="mavlink://: the mode an aborted flight commands, "
+                                                          "'land' or 'hold'; default land.")] = None,
+    start_tolerance: Annotated[Optional[float], typer.Option(help="mavlink://: how far (m) the vehicle may be "
+                                                                  "from the plan's start; default 0.5.")] = None,
+    pre_stream: Annotated[Optional[float], typer.Option(help="mavlink://: seconds of hover setpoints before the "
+                                                             "mode switch; default 1.2 (px4), 0 (ardupilot: none needed).")]
+    = None,
     quiet: Quiet = False,
 ) -> None:
     """Track a plan in closed loop with the parametrized MPC (Section IV, eqs. 25-28, 41)."""
@@ -218,7 +230,8 @@ def fly(
     fl = _run(lambda: run_fly(plan, out, plant=plant, controller=controller, solver=solver, seed=seed,
                               trial=trial, config=config, ideal=ideal, progress=bar,
                               rt_priority=rt_priority, handshake_timeout_s=handshake_timeout, hold=hold,
-                              aborted_out=aborted_out))
+                              aborted_out=aborted_out, safe_mode=safe_mode, start_tolerance_m=start_tolerance,
+                              prestream_s=pre_stream, autopilot=autopilot))
     bar.close()
     written = aborted_out if fl.status != "completed" and aborted_out is not None else out
     msg = f"wrote {written}: {fl.status}, {fl.t.size} steps"
@@ -233,6 +246,9 @@ def fly(
                     f"{1e3 * float(ex.get('jitter_p99_s', float('nan'))):.2f} ms, packets missing "
                     f"{ex.get('packets_missing', 'n/a')}")
     typer.echo(msg)
+    if rt_priority is not None and plant.startswith(("udp://", "mavlink://")) and int(fl.extra.get("rt_priority", -1)) < 0:
+        typer.echo(f"warning: --rt-priority {rt_priority}: SCHED_FIFO was not permitted (it needs root or "
+                   "CAP_SYS_NICE, and an RT budget in a container); the loop ran at normal priority", err=True)
     if fl.status != "completed":
         typer.echo(f"error: flight aborted: {fl.status_reason}", err=True)
         raise typer.Exit(1)
@@ -431,7 +447,14 @@ def sitl(
                                                "docs/px4.md).")] = "udp",
     com_of_loss_t: Annotated[float, typer.Option(min=0.0, help="mavlink: seconds without setpoints before "
                                                                "the failsafe (PX4's COM_OF_LOSS_T).")] = 1.0,
-    failsafe: Annotated[str, typer.Option(help="mavlink: the failsafe mode, 'land' or 'hold'.")] = "land",
+    failsafe: Annotated[str, typer.Option(help="mavlink, px4: COM_OBL_RC_ACT, 'land' or 'hold'.")] = "land",
+    com_fail_act_t: Annotated[float, typer.Option(min=0.0, help="mavlink, px4: seconds in Hold before the "
+                                                                "failsafe action (PX4's COM_FAIL_ACT_T).")] = 5.0,
+    autopilot: Annotated[str, typer.Option(help="mavlink: the simulated autopilot, 'px4' (offboard) or "
+                                                "'ardupilot' (Copter GUIDED_NOGPS).")] = "px4",
+    guid_timeout: Annotated[float, typer.Option(help="mavlink, ardupilot: GUID_TIMEOUT, s (0.1-5).")] = 3.0,
+    guid_options: Annotated[int, typer.Option(min=0, help="mavlink, ardupilot: GUID_OPTIONS (bit 3, 8: "
+                                                          "SET_ATTITUDE_TARGET thrust is thrust).")] = 8,
 ) -> None:
     """Run the simulated vehicle as a separate real-time process speaking the UDP protocol or MAVLink."""
     def go():
@@ -439,9 +462,17 @@ def sitl(
         if protocol not in ("udp", "mavlink"):
             raise ConfigError(f"--protocol: expected 'udp' or 'mavlink', got {protocol!r}")
         if protocol == "mavlink":
+            mv.autopilot(autopilot)
+            if not 0.1 <= guid_timeout <= 5.0:
+                raise ConfigError(f"--guid-timeout: ArduPilot's GUID_TIMEOUT range is 0.1..5 s, got {guid_timeout:g}")
+        elif autopilot != "px4":
+            raise ConfigError("--autopilot: only for --protocol mavlink")
+        if protocol == "mavlink":
             return serve_mavlink(cfg, port, host=host, seed=seed, loss=loss, delay=delay, jitter=jitter,
                                  duration=duration, ideal=ideal, impair_commands=impair_commands,
-                                 com_of_loss_t=com_of_loss_t, failsafe=failsafe,
+                                 com_of_loss_t=com_of_loss_t, failsafe=failsafe, com_fail_act_t=com_fail_act_t,
+                                 autopilot=autopilot, guid_timeout=guid_timeout, guid_options=guid_options,
+                                 rt_priority=rt_priority,
                                  ready=lambda h, p: typer.echo(f"lmpc sitl: listening on mavlink://{h}:{p} "
                                                                "(Ctrl-C to stop)", err=True))
         return serve(cfg, port, host=host, seed=seed, loss=loss, delay=delay, jitter=jitter,

@@ -45,6 +45,7 @@ from .errors import ConfigError
 from .flight import FlyOptions, Guard, Monitor, Record, checked_step, open_flight, signal_reason
 from .models import discretize
 from .plants import mavlink as mv
+from .plants.link import restore_priority, set_realtime_priority
 from .realtime import link_figures, loop_figures, next_tick, take_state, tick_phase
 
 COMMAND_TRIES = 3
@@ -71,10 +72,13 @@ class _Session:
         self.next_hb = -math.inf
         self.next_sp = -math.inf
         self.arrivals: list[float] = []
+        self.periodic: list[Callable[[], None]] = []  # sent with each heartbeat (stream and parameter requests)
 
     def heartbeat(self, now: float) -> None:
         if now >= self.next_hb:
             self.v.send_heartbeat()
+            for send in self.periodic:
+                send()
             self.next_hb = now + self.heartbeat_s
 
     def run(self, until: Callable[[], bool], timeout_s: float, setpoints: bool) -> bool:
@@ -106,11 +110,28 @@ class _Session:
         return None
 
 
+def check_options(safe_mode: str, start_tolerance_m: float, prestream_s: float | None, autopilot: str) -> mv.Autopilot:
+    """The MAVLink flight's options checked (ConfigError naming the option); the Autopilot."""
+    ap = mv.autopilot(autopilot)
+    if safe_mode not in mv.SAFE_MODES:
+        raise ConfigError(f"--safe-mode: expected one of {', '.join(mv.SAFE_MODES)}, got {safe_mode!r}")
+    for name, v, lo, hi in (("--start-tolerance", start_tolerance_m, 0.0, 100.0),
+                            ("--pre-stream", prestream_s, 0.0, 60.0)):
+        if v is None and name == "--pre-stream":
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi \
+                or (name == "--start-tolerance" and v <= 0):
+            bound = "in (0, 100] m" if name == "--start-tolerance" else "in [0, 60] s"
+            raise ConfigError(f"{name}: expected a number {bound}, got {v!r}")
+    return ap
+
+
 def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions, url: str,
                 progress: Callable[[int, int], None] | None = None, *, handshake_timeout_s: float = 3.0,
-                prestream_s: float = 1.2, ack_timeout_s: float = 0.5, lock_states: int = 5,
+                prestream_s: float | None = None, ack_timeout_s: float = 0.5, lock_states: int = 5,
                 safe_mode: str = "land", start_tolerance_m: float = 0.5, heartbeat_s: float = 0.5,
                 vehicle_heartbeat_timeout_s: float = 3.0, safe_mode_ack_s: float = 0.1,
+                autopilot: str = "px4", rt_priority: int | None = None,
                 vehicle: mv.MavlinkVehicle | None = None, controller=None,
                 clock: Callable[[], float] = time.perf_counter,
                 sleep: Callable[[float], None] = time.sleep) -> Flight:
@@ -125,8 +146,8 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
     """
     mv.parse_url(url)
     hover_thrust = hover_thrust_of(cfg)
-    if safe_mode not in mv.SAFE_MODES:
-        raise ConfigError(f"--safe-mode: expected one of {', '.join(mv.SAFE_MODES)}, got {safe_mode!r}")
+    ap = check_options(safe_mode, start_tolerance_m, prestream_s, autopilot)
+    prestream_s = ap.prestream_s if prestream_s is None else float(prestream_s)
     tracker, solver, _, fault = open_flight(plan, plan_sha256, cfg, opts, controller, make_controller)
     if fault is not None:
         return fault
@@ -141,7 +162,9 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
     reason, phase = "", "connect"
     perf = clock
     own = vehicle is None
-    vehicle = vehicle if vehicle is not None else mv.MavlinkVehicle(url, hover_thrust, Ts, clock=clock)
+    vehicle = vehicle if vehicle is not None else mv.MavlinkVehicle(url, hover_thrust, Ts, clock=clock, autopilot=ap)
+    vehicle.autopilot = ap
+    old_sched = None
     acks: dict[str, str] = {}
     wall0 = perf()
     gc_enabled = gc.isenabled()
@@ -155,17 +178,37 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
                 tracker.reset()
             gc.collect()
             gc.freeze()
+            old_sched = set_realtime_priority(rt_priority)
             ses = _Session(vehicle, Ts, heartbeat_s, clock, sleep, stopped)
-            ok = ses.run(lambda: vehicle.latest is not None and vehicle.custom_mode is not None,
-                         handshake_timeout_s, False)
+            ardupilot = ap.name == "ardupilot"
+            if ardupilot:  # ArduPilot streams no ODOMETRY: ask for the state messages, read GUID_OPTIONS
+                ses.periodic += [lambda: vehicle.request_interval(mv.MSG_ID_LOCAL_POSITION_NED, Ts),
+                                 lambda: vehicle.request_interval(mv.MSG_ID_ATTITUDE_QUATERNION, Ts),
+                                 lambda: vehicle.request_param("GUID_OPTIONS") if "GUID_OPTIONS" not in
+                                 vehicle.params else None]
+            ok = ses.run(lambda: vehicle.latest is not None and vehicle.custom_mode is not None
+                         and (not ardupilot or "GUID_OPTIONS" in vehicle.params), handshake_timeout_s, False)
+            ses.periodic = []
             x0 = vehicle.latest.x if vehicle.latest is not None else None
             if stopped():
                 reason = signal_reason(caught["signal"], "before the flight started")
+            elif vehicle.autopilot_id is not None and vehicle.autopilot_id != ap.mav_autopilot:
+                other = {v.mav_autopilot: k for k, v in mv.AUTOPILOTS.items()}.get(vehicle.autopilot_id)
+                reason = (f"the vehicle's heartbeat says autopilot {vehicle.autopilot_id}"
+                          + (f" ({other}): fly it with --autopilot {other}" if other else "")
+                          + f", not {ap.name} ({ap.mav_autopilot})")
+            elif not ok and x0 is not None and vehicle.custom_mode is not None:
+                reason = (f"no PARAM_VALUE of GUID_OPTIONS from the vehicle at {url} within "
+                          f"{handshake_timeout_s:g} s")
             elif not ok:
                 got = "a heartbeat" if vehicle.custom_mode is not None else "no heartbeat"
                 reason = (f"no state from the vehicle at {url} within {handshake_timeout_s:g} s ({got}; "
                           + ", ".join(f"{k}: {v}" for k, v in sorted(vehicle.dropped.items())) + ")").replace(
                     "; )", ")")
+            elif ardupilot and not int(vehicle.params["GUID_OPTIONS"]) & mv.GUID_OPTIONS_THRUST_AS_THRUST:
+                reason = (f"the vehicle's GUID_OPTIONS is {int(vehicle.params['GUID_OPTIONS'])}: set bit 3 "
+                          f"(add {mv.GUID_OPTIONS_THRUST_AS_THRUST}) so that SET_ATTITUDE_TARGET's thrust is "
+                          "thrust, not a climb rate (docs/ardupilot.md)")
             elif np.linalg.norm(x0[0:3] - plan.x[0, 0:3]) > start_tolerance_m:
                 reason = (f"the vehicle is {np.linalg.norm(x0[0:3] - plan.x[0, 0:3]):.2f} m from the plan's "
                           f"start (more than {start_tolerance_m:g} m): fly it there first")
@@ -174,11 +217,11 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
                 vehicle.yaw_sp = float(x0[8])
                 ses.run(lambda: False, prestream_s, True)
                 phase = "offboard"
-                res = ses.command(lambda: vehicle.set_mode(mv.PX4_MAIN_OFFBOARD), mv.MAV_CMD_DO_SET_MODE,
+                res = ses.command(lambda: vehicle.set_mode(ap.flight_mode), mv.MAV_CMD_DO_SET_MODE,
                                   ack_timeout_s)
-                acks["offboard"] = RESULTS.get(res, "no answer") if res is not None else "no answer"
+                acks[ap.flight_mode] = RESULTS.get(res, "no answer") if res is not None else "no answer"
                 if res != mv.MAV_RESULT_ACCEPTED:
-                    reason = f"the vehicle refused offboard ({acks['offboard']})"
+                    reason = f"the vehicle refused {ap.flight_mode} ({acks[ap.flight_mode]})"
                 elif not vehicle.armed:
                     phase = "arm"
                     res = ses.command(vehicle.arm, mv.MAV_CMD_COMPONENT_ARM_DISARM, ack_timeout_s)
@@ -191,11 +234,11 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
                 phase = "flight"
                 ses.arrivals = []
                 # PX4's heartbeat (1 Hz) may report the new mode up to a second after the ack
-                ses.run(lambda: len(ses.arrivals) > lock_states and vehicle.mode == "offboard" and vehicle.armed,
+                ses.run(lambda: len(ses.arrivals) > lock_states and vehicle.mode == ap.flight_mode and vehicle.armed,
                         max(1.5, 2 * heartbeat_s + 20 * lock_states * Ts), True)
                 if len(ses.arrivals) <= lock_states:
                     reason = "no state stream from the vehicle after arming"
-                elif vehicle.mode != "offboard" or not vehicle.armed:
+                elif vehicle.mode != ap.flight_mode or not vehicle.armed:
                     reason = (f"the vehicle acknowledged but reports {vehicle.mode}, "
                               f"{'armed' if vehicle.armed else 'disarmed'}")
             if not reason:
@@ -225,8 +268,8 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
                         reason = (f"no fresh state from the vehicle at {silent} consecutive ticks (the newest is "
                                   f"{(wake - vehicle.latest_time) / Ts:.1f} periods old) at t = {t_k:.2f} s")
                         break
-                    if vehicle.mode != "offboard" or not vehicle.armed:
-                        reason = (f"the vehicle left offboard (now {vehicle.mode}, "
+                    if vehicle.mode != ap.flight_mode or not vehicle.armed:
+                        reason = (f"the vehicle left {ap.flight_mode} (now {vehicle.mode}, "
                                   f"{'armed' if vehicle.armed else 'disarmed'}) at t = {t_k:.2f} s")
                         break
                     if wake - vehicle.heartbeat_time > vehicle_heartbeat_timeout_s:
@@ -246,6 +289,7 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
                         progress(k, K)
                         next_report = k + 10
     finally:
+        restore_priority(old_sched)
         if gc_enabled:
             gc.enable()
         gc.unfreeze()
@@ -255,7 +299,7 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
             end_mode = "none"  # offboard never requested: the vehicle stays in the pilot's hands
         else:
             for _ in range(SAFE_MODE_REPEAT):
-                vehicle.set_mode(*mv.SAFE_MODES[end_mode])
+                vehicle.set_mode(end_mode)
             t_end = perf() + safe_mode_ack_s
             while mv.MAV_CMD_DO_SET_MODE not in vehicle.acks and perf() < t_end:
                 if vehicle.wait(t_end - perf()):
@@ -270,7 +314,8 @@ def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOp
     k_done = rec.k_done
     extra = loop_figures(late, step_s, rec.solve_s, miss, fresh, ran, Ts, k_done, wall, opts.ideal)
     extra.update({
-        "protocol": "mavlink2", "phase_ended": phase, "safe_mode": end_mode,
+        "protocol": "mavlink2", "autopilot": ap.name, "phase_ended": phase, "safe_mode": end_mode,
+        "rt_priority": -1 if rt_priority is None or old_sched is None else int(rt_priority),
         "acks": json.dumps(acks, sort_keys=True), "vehicle_mode_at_end": str(vehicle_mode),
         **link_figures(link_stats, "odometry", "setpoint"),
         "heartbeats_received": int(link_stats["received"].get("heartbeat", 0)),

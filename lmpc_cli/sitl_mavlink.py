@@ -41,6 +41,7 @@ from . import vehicles
 from .config import ExperimentConfig
 from .errors import ConfigError, RunTimeFailure
 from .plants import mavlink as mv
+from .plants.link import restore_priority, set_realtime_priority
 from .sitl import (_check, _sendto, catch_signals, impair_command, open_socket, restore_signals, serve_loop,
                    spawn_listening)
 
@@ -50,17 +51,23 @@ SETPOINT_MAX_GAP_S = 0.5  # PX4: setpoints above 2 Hz
 class Px4Endpoint:
     """The vehicle side: PX4's offboard rules, the plant, the replies (see the module)."""
 
+    autopilot = mv.PX4
+    initial_mode = "position"
+
     def __init__(self, plant, hover_thrust: float, Ts: float, *, com_of_loss_t: float = 1.0,
-                 prestream_s: float = 1.0, failsafe: str = "land", land_depth: float = 1.0,
-                 heartbeat_s: float = 1.0, system: int = mv.VEHICLE_SYSTEM, component: int = mv.VEHICLE_COMPONENT):
+                 com_fail_act_t: float = 5.0, prestream_s: float = 1.0, failsafe: str = "land",
+                 land_depth: float = 1.0, heartbeat_s: float = 1.0, system: int = mv.VEHICLE_SYSTEM,
+                 component: int = mv.VEHICLE_COMPONENT):
         if failsafe not in mv.SAFE_MODES:
             raise ConfigError(f"sitl: failsafe must be one of {', '.join(mv.SAFE_MODES)}, got {failsafe!r}")
         self.plant, self.hover_thrust, self.Ts = plant, float(hover_thrust), float(Ts)
         self.com_of_loss_t, self.prestream_s, self.failsafe = float(com_of_loss_t), float(prestream_s), failsafe
+        self.com_fail_act_t = float(com_fail_act_t)
+        self._failsafe_action_at: float | None = None  # PX4 holds COM_FAIL_ACT_T s before the action
         self.land_depth, self.heartbeat_s = float(land_depth), float(heartbeat_s)
         self.system, self.component = system, component
         self.codec = mv.Codec(system, component)
-        self.mode = "position"
+        self.mode = self.initial_mode
         self.armed = False
         self.peer: tuple[str, int] | None = None
         self.u = np.zeros(4)
@@ -90,7 +97,7 @@ class Px4Endpoint:
             return
         while t - self._t_int > 1e-7:
             dt = min(t - self._t_int, self.Ts)
-            u = self.u if self.mode == "offboard" else self._position_loop(dt)
+            u = self._input(dt)
             try:
                 self.plant.step(u, dt)
             except RunTimeFailure:
@@ -102,6 +109,10 @@ class Px4Endpoint:
             if self.mode == "land" and self.plant.true_state[2] <= self.z_start - self.land_depth:
                 self._set(self._t_int, "land", False)  # landed: PX4 disarms
                 return
+
+    def _input(self, dt: float) -> np.ndarray:
+        """The plant's input over the next ``dt``: the setpoint in force, or the own loops'."""
+        return self.u if self.mode == self.autopilot.flight_mode else self._position_loop(dt)
 
     def _position_loop(self, dt: float) -> np.ndarray:
         """PX4's hold/land flown here: a PID on position through the inner loop (deviation input;
@@ -130,11 +141,7 @@ class Px4Endpoint:
 
     @property
     def custom_mode(self) -> int:
-        if self.mode == "offboard":
-            return mv.OFFBOARD_MODE
-        if self.mode in mv.SAFE_MODES:
-            return mv.px4_custom_mode(*mv.SAFE_MODES[self.mode])
-        return mv.px4_custom_mode(mv.PX4_MAIN_POSCTL)
+        return self.autopilot.custom_mode(self.mode)
 
     def stream_ok(self, now: float) -> bool:
         """Setpoints above 2 Hz for at least ``prestream_s``, the newest within 0.5 s."""
@@ -155,7 +162,7 @@ class Px4Endpoint:
                 self.received["heartbeat"] += 1
                 self.peer = addr  # PX4's UDP link answers the newest sender
                 continue
-            if kind not in ("SET_ATTITUDE_TARGET", "COMMAND_LONG"):
+            if kind not in self.accepted_messages:
                 self.dropped["ignored"] += 1
                 continue
             if target != self.system or getattr(msg, "target_component", 0) not in (0, self.component):
@@ -165,9 +172,16 @@ class Px4Endpoint:
             self.received[kind.lower()] += 1
             if kind == "SET_ATTITUDE_TARGET":
                 self._setpoint(msg, now)
+            elif kind == "PARAM_REQUEST_READ":
+                out += [(d, addr) for d in self._param(msg)]
             else:
                 out.append((self._command(msg, now), addr))
         return out
+
+    accepted_messages = ("SET_ATTITUDE_TARGET", "COMMAND_LONG")
+
+    def _param(self, msg) -> list[bytes]:
+        return []
 
     def _setpoint(self, msg, now: float) -> None:
         roll, pitch, _, yaw_rate, thrust = mv.attitude_setpoint_from(msg)
@@ -191,6 +205,7 @@ class Px4Endpoint:
             if not int(msg.param1) & mv.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result = mv.MAV_RESULT_DENIED
             elif main == mv.PX4_MAIN_OFFBOARD:
+                self._failsafe_action_at = None
                 if self.stream_ok(now):
                     self._set(now, "offboard", self.armed)
                 else:
@@ -219,19 +234,41 @@ class Px4Endpoint:
                 self._set(now, self.mode, False)
         else:
             result = mv.MAV_RESULT_DENIED
+        if cmd == mv.MAV_CMD_DO_SET_MODE and result == mv.MAV_RESULT_ACCEPTED:
+            self._failsafe_action_at = None  # a mode the user asked for ends the failsafe's delay
         self.acks_sent[(cmd, result)] += 1
         return self.codec.command_ack(cmd, result, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _failsafe(self, now: float) -> None:
+        """PX4's offboard loss: no setpoint for COM_OF_LOSS_T -> Hold (the failsafe), then after
+        COM_FAIL_ACT_T (default 5 s, commander_params.yaml) the action COM_OBL_RC_ACT
+        (``failsafe``); with COM_FAIL_ACT_T = 0 the action at once."""
+        if self.mode == "offboard" and now - self._last_sp > self.com_of_loss_t:
+            t_fs = self._last_sp + self.com_of_loss_t
+            self._integrate_to(t_fs)
+            self.failsafe_events += 1
+            self.failsafe_log.append((self._last_sp, now))
+            if self.com_fail_act_t > 0 and self.failsafe != "hold":
+                self._set(now, "hold", True)
+                self._failsafe_action_at = t_fs + self.com_fail_act_t
+            else:
+                self._set(now, self.failsafe, True)
+        if self._failsafe_action_at is not None and now >= self._failsafe_action_at:
+            self._failsafe_action_at = None
+            if self.mode == "hold":
+                self._integrate_to(now)
+                self._set(now, self.failsafe, True)
+
+    def state_message(self, x, now: float) -> bytes:
+        """The state as this autopilot streams it: PX4's ODOMETRY (velocity in body FRD)."""
+        return self.codec.odometry(x, int((now - self._t0) * 1e6) + 1)
 
     def on_tick(self, now: float) -> list[tuple[bytes, tuple[str, int], bool]]:
         """Advance to ``now``, apply the offboard-loss failsafe; (data, address, is_state) to send."""
         if self._t0 is None:
             self._t0 = now
         if self.armed:
-            if self.mode == "offboard" and now - self._last_sp > self.com_of_loss_t:
-                self._integrate_to(self._last_sp + self.com_of_loss_t)
-                self.failsafe_events += 1
-                self.failsafe_log.append((self._last_sp, now))
-                self._set(now, self.failsafe, True)
+            self._failsafe(now)
             if self.armed:
                 self._integrate_to(now)
         out = []
@@ -240,37 +277,200 @@ class Px4Endpoint:
         if now - self._last_hb >= self.heartbeat_s:
             self._last_hb = now
             status = mv.MAV_STATE_CRITICAL if self.failsafe_events and self.mode == self.failsafe else None
-            out.append((self.codec.heartbeat(self.custom_mode, self.armed, status=status), self.peer, False))
+            out.append((self.codec.heartbeat(self.custom_mode, self.armed, status=status,
+                                             autopilot_id=self.autopilot.mav_autopilot), self.peer, False))
         x = self.plant.measure()
-        if np.all(np.isfinite(x)):
-            out.append((self.codec.odometry(x, int((now - self._t0) * 1e6) + 1), self.peer, True))
+        if np.all(np.isfinite(x)) and self.streaming(now):
+            out.append((self.state_message(x, now), self.peer, True))
         return out
 
+    def streaming(self, now: float) -> bool:
+        return True
 
-def make_endpoint(cfg: ExperimentConfig, seed: int = 0, ideal: bool = False, **kw) -> Px4Endpoint:
-    """The endpoint of a ``px4_quadrotor`` config (ConfigError for another vehicle)."""
+
+class ArduPilotEndpoint(Px4Endpoint):
+    """ArduPilot Copter's GUIDED_NOGPS as the simulated vehicle (docs/ardupilot.md), each rule
+    from ArduPilot's source:
+
+    * it starts disarmed in ALT_HOLD; ``DO_SET_MODE`` (param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+      param2 = the mode number of ArduCopter/mode.h) to GUIDED_NOGPS (20), LAND (9), LOITER (5:
+      hold, needs the position estimate it has from the motion capture), BRAKE, ALT_HOLD,
+      STABILIZE is accepted at once, no setpoint stream needed; any other number fails
+      (``MAV_RESULT_FAILED``);
+    * arming is accepted in every one of these modes but LAND (ModeLand::allows_arming), refused
+      (``MAV_RESULT_FAILED``) there;
+    * ``SET_ATTITUDE_TARGET`` is ignored outside GUIDED/GUIDED_NOGPS, and refused with the thrust
+      ignored, the body rates partly ignored or a non-unit quaternion
+      (GCS_MAVLink_Copter.cpp handle_message_set_attitude_target); its ``thrust`` is the
+      throttle with the angle boost when ``GUID_OPTIONS`` has bit 3 (8), else a climb rate
+      (0.5 = hold altitude, 0/1 = WPNAV_SPEED_DN/UP);
+    * ``GUID_TIMEOUT`` (3 s) after the last setpoint it levels at the current yaw and holds its
+      altitude on a climb rate of 0 (mode_guided.cpp angle_control_run): the mode does not
+      change, the vehicle drifts with the wind;
+    * it streams ``LOCAL_POSITION_NED`` + ``ATTITUDE_QUATERNION`` (no ``ODOMETRY``) only once
+      ``MAV_CMD_SET_MESSAGE_INTERVAL`` asked for them, answers ``PARAM_REQUEST_READ`` of
+      GUID_OPTIONS and GUID_TIMEOUT with ``PARAM_VALUE``.
+    """
+
+    autopilot = mv.ARDUPILOT
+    initial_mode = "alt_hold"
+    accepted_messages = ("SET_ATTITUDE_TARGET", "COMMAND_LONG", "PARAM_REQUEST_READ")
+    WPNAV_SPEED_UP, WPNAV_SPEED_DN = 2.5, 1.5  # m/s, ArduCopter's defaults (AC_WPNav)
+
+    def __init__(self, plant, hover_thrust: float, Ts: float, *, guid_timeout: float = 3.0,
+                 guid_options: int = mv.GUID_OPTIONS_THRUST_AS_THRUST, **kw):
+        kw.pop("com_of_loss_t", None), kw.pop("failsafe", None), kw.pop("com_fail_act_t", None)
+        super().__init__(plant, hover_thrust, Ts, **kw)
+        self.guid_timeout, self.guid_options = float(guid_timeout), int(guid_options)
+        self.intervals: dict[int, float] = {}  # message id -> interval, s
+        self.timed_out = False
+        self.guided_timeouts = 0
+        self._climb_rate = 0.0
+        self._next_state = -math.inf
+
+    def _input(self, dt: float) -> np.ndarray:
+        if self.mode == "guided_nogps" and not self.timed_out and self.guid_options & mv.GUID_OPTIONS_THRUST_AS_THRUST:
+            return self.u
+        if self.mode == "guided_nogps":  # level, the commanded (or zero) climb rate, its own vertical loop
+            x = self.plant.true_state
+            roll, pitch = (0.0, 0.0) if self.timed_out else (self.u[0], self.u[1])
+            climb = 0.0 if self.timed_out else self._climb_rate
+            return np.array([roll, pitch, 0.0 if self.timed_out else self.u[2],
+                             np.clip(2.0 * (climb - x[5]), -4.0, 4.0)])
+        return self._position_loop(dt)
+
+    def _setpoint(self, msg, now: float) -> None:
+        if self.mode not in ("guided", "guided_nogps"):
+            self.refused["setpoint_outside_guided"] += 1
+            return
+        tm = int(msg.type_mask)
+        rates = tm & (mv.ROLL_RATE_IGNORE | mv.PITCH_RATE_IGNORE | mv.YAW_RATE_IGNORE)
+        q = np.asarray(msg.q, dtype=float)
+        if (tm & mv.THROTTLE_IGNORE or rates not in (0, 7) or not np.all(np.isfinite(q))
+                or (not tm & mv.ATTITUDE_IGNORE and abs(np.linalg.norm(q) - 1.0) > 1e-3)):
+            self.refused["setpoint_ill_defined"] += 1
+            return
+        if self.armed:
+            self._integrate_to(now)
+        roll, pitch, _, _, thrust = mv.attitude_setpoint_from(msg)
+        yaw_rate = 0.0 if rates == 7 else -float(msg.body_yaw_rate)
+        x = self.plant.true_state
+        if self.guid_options & mv.GUID_OPTIONS_THRUST_AS_THRUST:  # throttle with the angle boost
+            boost = 1.0 / max(0.1, math.cos(x[6]) * math.cos(x[7]))
+            t_dev = mv.G * min(1.0, max(-1.0, thrust)) * boost / self.hover_thrust - mv.G
+        else:  # a climb rate (ArduCopter's conversion)
+            t = min(1.0, max(0.0, thrust))
+            self._climb_rate = (t - 0.5) * 2 * (self.WPNAV_SPEED_UP if t > 0.5 else self.WPNAV_SPEED_DN)
+            t_dev = 0.0
+        # the setpoint's yaw (no rate feed-forward): the plant's yaw-rate input steers to it
+        yaw_sp = mv.unwrap(mv.attitude_from_ned(msg.q)[2], x[8])
+        self.u = np.array([roll, pitch, yaw_rate if rates == 0 else np.clip(2.0 * (yaw_sp - x[8]), -1.0, 1.0),
+                           t_dev])
+        self._last_sp = now
+        self.timed_out = False
+
+    def _param(self, msg) -> list[bytes]:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        name = name.rstrip("\x00")
+        values = {"GUID_OPTIONS": self.guid_options, "GUID_TIMEOUT": self.guid_timeout}
+        if name not in values:
+            self.dropped["unknown_param"] += 1
+            return []
+        return [self.codec.param_value(name, values[name])]
+
+    def _command(self, msg, now: float) -> bytes:
+        cmd, result = int(msg.command), mv.MAV_RESULT_ACCEPTED
+        if self.armed:
+            self._integrate_to(now)
+        if cmd == mv.MAV_CMD_DO_SET_MODE:
+            number = int(msg.param2)
+            if not int(msg.param1) & mv.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or number not in mv.AP_MODE_NAMES:
+                result = mv.MAV_RESULT_FAILED
+            else:
+                mode = mv.AP_MODE_NAMES[number]
+                if mode == "guided_nogps" and self.mode != "guided_nogps":
+                    self.u = np.zeros(4)  # angle_control_start: level, current yaw, climb rate 0
+                    self._climb_rate, self._last_sp, self.timed_out = 0.0, now, False
+                self._set(now, mode, self.armed)
+        elif cmd == mv.MAV_CMD_SET_MESSAGE_INTERVAL:
+            mid, interval_us = int(msg.param1), float(msg.param2)
+            if mid not in (mv.MSG_ID_LOCAL_POSITION_NED, mv.MSG_ID_ATTITUDE_QUATERNION):
+                result = mv.MAV_RESULT_FAILED
+            elif interval_us < 0:
+                self.intervals.pop(mid, None)
+            else:
+                self.intervals[mid] = interval_us * 1e-6 if interval_us > 0 else 0.1
+        elif cmd == mv.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 >= 0.5:
+                if self.mode == "land":
+                    result = mv.MAV_RESULT_FAILED
+                    self.refused["arm_in_land"] += 1
+                elif not self.armed:
+                    self.z_start = float(self.plant.true_state[2])
+                    self._set(now, self.mode, True)
+                    self._t_int = now
+            else:
+                self._set(now, self.mode, False)
+        else:
+            result = mv.MAV_RESULT_UNSUPPORTED
+        self.acks_sent[(cmd, result)] += 1
+        return self.codec.command_ack(cmd, result, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _failsafe(self, now: float) -> None:
+        if self.mode == "guided_nogps" and not self.timed_out and now - self._last_sp > self.guid_timeout:
+            self._integrate_to(self._last_sp + self.guid_timeout)
+            self.timed_out = True
+            self.guided_timeouts += 1
+            self.failsafe_events += 1
+            self.failsafe_log.append((self._last_sp, now))
+
+    def streaming(self, now: float) -> bool:
+        if len(self.intervals) < 2 or now < self._next_state - 1e-4:
+            return False
+        self._next_state = max(self._next_state + max(self.intervals.values()), now)
+        return True
+
+    def state_message(self, x, now: float) -> bytes:
+        return self.codec.local_position_attitude(x, int((now - self._t0) * 1e3) + 1)
+
+
+def make_endpoint(cfg: ExperimentConfig, seed: int = 0, ideal: bool = False, autopilot: str = "px4",
+                  **kw) -> Px4Endpoint:
+    """The endpoint of a ``px4_quadrotor`` config (ConfigError for another vehicle), with the
+    rules of ``autopilot`` (``px4`` or ``ardupilot``)."""
     if cfg.resolved["model"].get("kind") != "px4_quadrotor":
         raise ConfigError("sitl --protocol mavlink: the config's model.kind must be px4_quadrotor, got "
                           f"{cfg.resolved['model'].get('kind')!r}")
+    cls = {"px4": Px4Endpoint, "ardupilot": ArduPilotEndpoint}[mv.autopilot(autopilot).name]
     plant = vehicles.make_plant(cfg, cfg.model, cfg.controller.Ts, seed=seed, ideal=ideal)
-    return Px4Endpoint(plant, cfg.resolved["model"]["hover_thrust"], cfg.controller.Ts, **kw)
+    return cls(plant, cfg.resolved["model"]["hover_thrust"], cfg.controller.Ts, **kw)
 
 
 def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int = 0, loss: float = 0.0,
           delay: float = 0.0, jitter: float = 0.0, duration: float | None = None, ideal: bool = False,
           stop_event=None, *, impair_commands: bool = False, com_of_loss_t: float = 1.0, failsafe: str = "land",
+          com_fail_act_t: float = 5.0, autopilot: str = "px4", guid_timeout: float = 3.0,
+          guid_options: int = mv.GUID_OPTIONS_THRUST_AS_THRUST, rt_priority: int | None = None,
           ready: Callable[[str, int], None] | None = None) -> dict:
-    """Run the simulated PX4 vehicle on ``mavlink://host:port`` in real time; its statistics."""
+    """Run the simulated PX4 (or ArduPilot, ``autopilot``) vehicle on ``mavlink://host:port``
+    in real time; its statistics. ``rt_priority``: SCHED_FIFO if permitted."""
     if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
         raise ConfigError(f"sitl: port must be an integer in 0..65535, got {port!r}")
     loss = _check(loss, "loss", 0.0, 1.0, hi_open=True)
     delay = _check(delay, "delay", 0.0, 10.0)
     jitter = _check(jitter, "jitter", 0.0, 10.0)
-    com_of_loss_t = _check(com_of_loss_t, "com_of_loss_t", 0.0, 60.0)
+    com_of_loss_t = _check(com_of_loss_t, "com_of_loss_t", 0.0, 60.0)   # PX4's range (commander_params.yaml)
+    com_fail_act_t = _check(com_fail_act_t, "com_fail_act_t", 0.0, 25.0)
+    guid_timeout = _check(guid_timeout, "guid_timeout", 0.1, 5.0)       # ArduCopter's GUID_TIMEOUT range
+    if isinstance(guid_options, bool) or not isinstance(guid_options, int) or guid_options < 0:
+        raise ConfigError(f"sitl: guid_options must be a non-negative integer, got {guid_options!r}")
+    ap = mv.autopilot(autopilot, "sitl: autopilot")
     if duration is not None:
         duration = _check(duration, "duration", 0.0, math.inf)
     Ts = cfg.controller.Ts
-    ep = make_endpoint(cfg, seed=seed, ideal=ideal, com_of_loss_t=com_of_loss_t, failsafe=failsafe)
+    kw = (dict(com_of_loss_t=com_of_loss_t, failsafe=failsafe, com_fail_act_t=com_fail_act_t) if ap.name == "px4"
+          else dict(guid_timeout=guid_timeout, guid_options=guid_options))
+    ep = make_endpoint(cfg, seed=seed, ideal=ideal, autopilot=ap.name, **kw)
     rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(7,)))
     sock = open_socket(host, port)
     bound = sock.getsockname()
@@ -304,13 +504,15 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         for reply, to in ep.on_datagram(data, addr, t_due):
             _sendto(sock, reply, to, st)
 
+    old_sched = set_realtime_priority(rt_priority)
     try:
         t0 = serve_loop(sock, ep, Ts, ready, flag, stop_event, duration, rng, loss, delay, jitter, st, receive, deliver)
     finally:
+        restore_priority(old_sched)
         sock.close()
         restore_signals(old)
     return {
-        "protocol": "mavlink", "host": bound[0], "port": int(bound[1]), "Ts": Ts,
+        "protocol": "mavlink", "autopilot": ap.name, "host": bound[0], "port": int(bound[1]), "Ts": Ts,
         "ticks": st["ticks"], "overruns": st["overruns"], "states_sent": st["states_sent"],
         "states_lost_injected": st["states_lost_injected"], "commands_lost_injected": st["commands_lost_injected"],
         "send_errors": st["send_errors"], "received": dict(ep.received), "dropped": dict(ep.dropped),
@@ -319,6 +521,8 @@ def serve(cfg: ExperimentConfig, port: int, host: str = "127.0.0.1", seed: int =
         "failsafe_after_last_setpoint_s": [round(b - a, 4) for a, b in ep.failsafe_log],
         "modes": [[round(t - t0, 3), m, a] for t, m, a in ep.mode_log], "armed_s": ep.armed_s,
         "duration_s": clock() - t0, "stopped_by": flag["stop"],
+        "guided_timeouts": getattr(ep, "guided_timeouts", 0),
+        "rt_priority": rt_priority if old_sched is not None else None,
     }
 
 

@@ -29,6 +29,7 @@ from .metrics import display_unit, flight_state_errors, median_p99, tracking_err
 from .models import discretize
 from .plots import plot_report
 from .problem import dynamics_matrices
+from .mavlink_flight import check_options as check_mavlink_options
 from .mavlink_flight import fly_mavlink
 from .realtime import fly_udp
 
@@ -215,7 +216,9 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
             solver: str | None = None, seed: int | None = None, trial: int = 1,
             config: str | Path | None = None, ideal: bool = False, progress: Progress = None,
             rt_priority: int | None = None, handshake_timeout_s: float = 3.0,
-            hold: str | None = None, aborted_out: str | Path | None = None) -> art.Flight:
+            hold: str | None = None, aborted_out: str | Path | None = None, *,
+            safe_mode: str | None = None, start_tolerance_m: float | None = None,
+            prestream_s: float | None = None, autopilot: str | None = None) -> art.Flight:
     """``lmpc fly``: Section IV in closed loop; writes the flight log even when aborted.
 
     Bad input (options, plan, config, an unusable output path) is refused before the
@@ -224,6 +227,18 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
     a completed flight of this plan (``make trials`` relies on that).
     """
     hold_opt = parse_hold(hold) if hold is not None else None
+    mav_opts = {"safe_mode": safe_mode, "start_tolerance_m": start_tolerance_m, "prestream_s": prestream_s,
+                "autopilot": autopilot}
+    if plant.startswith("mavlink://"):
+        mav_opts = {k: v for k, v in mav_opts.items() if v is not None}
+        check_mavlink_options(mav_opts.get("safe_mode", "land"), mav_opts.get("start_tolerance_m", 0.5),
+                              mav_opts.get("prestream_s"), mav_opts.get("autopilot", "px4"))
+    else:
+        given = {"safe_mode": "--safe-mode", "start_tolerance_m": "--start-tolerance", "prestream_s": "--pre-stream",
+                 "autopilot": "--autopilot"}
+        for k, opt in given.items():
+            if mav_opts[k] is not None:
+                raise ConfigError(f"{opt}: only for --plant mavlink://HOST:PORT, not {plant!r}")
     if hold_opt is not None and plant.startswith(("udp://", "mavlink://")):
         raise ConfigError("--hold: fault injection is for the in-process plants (sim, linear), not udp:// or mavlink://")
     trial = check_count(trial, "--trial", 1)
@@ -257,7 +272,8 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
         flight = fly_udp(plan, sha, cfg, opts, plant, progress=progress, rt_priority=rt_priority,
                          handshake_timeout_s=handshake_timeout_s)
     elif plant.startswith("mavlink://"):
-        flight = fly_mavlink(plan, sha, cfg, opts, plant, progress=progress, handshake_timeout_s=handshake_timeout_s)
+        flight = fly_mavlink(plan, sha, cfg, opts, plant, progress=progress, handshake_timeout_s=handshake_timeout_s,
+                             rt_priority=rt_priority, **mav_opts)
     else:
         flight = fly(plan, sha, cfg, opts, progress=progress)
     if flight.status != "completed" and aborted_out is not None:

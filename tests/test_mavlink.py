@@ -35,10 +35,33 @@ def test_constants_match_pymavlink():
                  "MAV_CMD_COMPONENT_ARM_DISARM", "MAV_MODE_FLAG_CUSTOM_MODE_ENABLED", "MAV_MODE_FLAG_SAFETY_ARMED",
                  "MAV_RESULT_ACCEPTED", "MAV_RESULT_TEMPORARILY_REJECTED", "MAV_RESULT_DENIED",
                  "MAV_TYPE_QUADROTOR", "MAV_TYPE_ONBOARD_CONTROLLER", "MAV_AUTOPILOT_PX4",
-                 "MAV_ESTIMATOR_TYPE_MOCAP", "MAV_STATE_ACTIVE"):
+                 "MAV_AUTOPILOT_ARDUPILOTMEGA", "MAV_ESTIMATOR_TYPE_AUTOPILOT", "MAV_STATE_ACTIVE",
+                 "MAV_CMD_SET_MESSAGE_INTERVAL", "MAV_RESULT_FAILED", "MAV_RESULT_UNSUPPORTED",
+                 "MAV_PARAM_TYPE_INT32"):
         assert getattr(mv, name) == getattr(m, name), name
     assert mv.TYPE_MASK == (m.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                             | m.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
+    assert mv.TYPE_MASK_ARDUPILOT == mv.TYPE_MASK | m.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+    assert (mv.THROTTLE_IGNORE, mv.ATTITUDE_IGNORE) == (m.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE,
+                                                        m.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+    assert (mv.MSG_ID_LOCAL_POSITION_NED, mv.MSG_ID_ATTITUDE_QUATERNION) == (
+        m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+
+
+def test_mode_numbers_from_the_autopilots_sources():
+    # PX4 px4_custom_mode.h: main mode in byte 2, sub mode in byte 3 of custom_mode
+    assert mv.PX4.custom_mode("offboard") == 6 << 16
+    assert mv.PX4.custom_mode("hold") == (4 << 16) | (3 << 24) and mv.PX4.custom_mode("land") == (4 << 16) | (6 << 24)
+    assert mv.PX4.set_mode_params("offboard") == (1, 6, 0) and mv.PX4.set_mode_params("land") == (1, 4, 6)
+    # ArduCopter mode.h: the mode number is custom_mode; DO_SET_MODE param2
+    assert mv.ARDUPILOT.custom_mode("guided_nogps") == 20 and mv.ARDUPILOT.custom_mode("land") == 9
+    assert mv.ARDUPILOT.custom_mode("hold") == 5 and mv.ARDUPILOT.set_mode_params("guided_nogps") == (1, 20)
+    assert mv.ARDUPILOT.mode_name(20) == "guided_nogps" and mv.PX4.mode_name(6 << 16) == "offboard"
+    # ArduPilot's throttle is raised by the angle boost 1/cos(tilt): we send it pre-multiplied
+    assert mv.ARDUPILOT.thrust(0.0, 0.5, 0.2, 0.1) == pytest.approx(0.5 * math.cos(0.2) * math.cos(0.1))
+    assert mv.PX4.thrust(0.0, 0.5, 0.2, 0.1) == 0.5
+    with pytest.raises(ConfigError, match="--autopilot"):
+        mv.autopilot("inav")
 
 
 def test_known_displacement_each_way():
@@ -237,17 +260,32 @@ def test_failsafe_after_com_of_loss_t(ep):
     last = t - 0.01
     ep.on_tick(last + 0.95)
     assert ep.mode == "offboard" and ep.failsafe_events == 0
-    out = ep.on_tick(last + 1.05)
-    assert ep.mode == "land" and ep.armed and ep.failsafe_events == 1
+    out = ep.on_tick(last + 1.05)  # COM_OF_LOSS_T (1 s): the failsafe, Hold for COM_FAIL_ACT_T (5 s)
+    assert ep.mode == "hold" and ep.armed and ep.failsafe_events == 1
+    hb = [mv.Codec(245, 191).decode(d)[0][0] for d, _, is_state in out if not is_state]
+    assert hb and mv.px4_mode_name(hb[0].custom_mode) == "hold"
+    ep.on_tick(last + 5.9)
+    assert ep.mode == "hold"
+    out = ep.on_tick(last + 6.05)  # then the action, COM_OBL_RC_ACT (land here)
+    assert ep.mode == "land" and ep.armed
     hb = [mv.Codec(245, 191).decode(d)[0][0] for d, _, is_state in out if not is_state]
     assert hb and mv.px4_mode_name(hb[0].custom_mode) == "land"
     z0 = ep.plant.true_state[2]
     for k in range(1, 400):
-        ep.on_tick(last + 1.05 + 0.01 * k)
+        ep.on_tick(last + 6.05 + 0.01 * k)
     assert ep.plant.true_state[2] < z0 - 0.5  # descending
     # setpoints do not bring it back to offboard: the stream must be re-established and the mode requested
-    _stream(ep, 6.0, 6.2)
+    _stream(ep, 11.0, 11.2)
     assert ep.mode in ("land",)
+
+
+def test_failsafe_action_at_once_without_com_fail_act_t():
+    ep = sitl_mavlink.make_endpoint(load_config(CONFIG), ideal=True, com_fail_act_t=0.0, failsafe="hold")
+    t = _stream(ep, 0.0, 1.05)
+    _cmd(ep, t, mv.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    _cmd(ep, t, mv.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    ep.on_tick(t + 1.0)
+    assert ep.mode == "hold" and ep.failsafe_events == 1
 
 
 def test_foreign_setpoints_and_garbage_ignored_by_the_vehicle(ep):
@@ -497,3 +535,134 @@ def test_cli_vehicle_killed_mid_flight(planned):
     fl = read_flight(out)
     assert fl.status == "aborted" and 0 < fl.t.size < plan.t.size
 
+
+
+# ----------------------------------------------------------------------------- ArduPilot GUIDED_NOGPS
+
+@pytest.fixture
+def ap_ep():
+    return sitl_mavlink.make_endpoint(load_config(CONFIG), ideal=True, autopilot="ardupilot")
+
+
+def _ap_setpoints(ep, t0, t1, type_mask=mv.TYPE_MASK_ARDUPILOT, thrust=0.5, rate=100.0):
+    c = mv.Codec(245, 191)
+    t = t0
+    while t < t1:
+        ep.on_datagram(c.attitude_target(0.05, 0, 0, 0, thrust, 1, 1, type_mask=type_mask), GCS, t)
+        t += 1.0 / rate
+    return t
+
+
+def test_ardupilot_handshake_in_order_and_out_of_order(ap_ep):
+    ep, R = ap_ep, mv
+    assert ep.mode == "alt_hold" and not ep.armed
+    t = _ap_setpoints(ep, 0.0, 0.2)  # outside GUIDED: ignored, counted
+    assert ep.refused["setpoint_outside_guided"] == 20 and not ep.u.any()
+    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 9) == R.MAV_RESULT_ACCEPTED and ep.mode == "land"
+    assert _cmd(ep, t, R.MAV_CMD_COMPONENT_ARM_DISARM, 1) == R.MAV_RESULT_FAILED and not ep.armed  # not in LAND
+    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 99) == R.MAV_RESULT_FAILED  # no such mode
+    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 0, 20) == R.MAV_RESULT_FAILED  # custom-mode flag missing
+    # no state stream until asked for (ArduPilot sends no ODOMETRY)
+    assert [d for d, _, st in ep.on_tick(t) if st] == []
+    assert _cmd(ep, t, R.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 10000) == R.MAV_RESULT_ACCEPTED
+    assert _cmd(ep, t, R.MAV_CMD_SET_MESSAGE_INTERVAL, 31, 10000) == R.MAV_RESULT_ACCEPTED
+    (state, _, _), = [o for o in ep.on_tick(t + 0.01) if o[2]]
+    msgs, bad = mv.Codec(245, 191).decode(state)
+    assert bad == 0 and [m.get_type() for m in msgs] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"]
+    # in order: GUIDED_NOGPS at once (no stream needed), arm, setpoints taken
+    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 20) == R.MAV_RESULT_ACCEPTED and ep.mode == "guided_nogps"
+    assert _cmd(ep, t, R.MAV_CMD_COMPONENT_ARM_DISARM, 1) == R.MAV_RESULT_ACCEPTED and ep.armed
+    t = _ap_setpoints(ep, t, t + 0.1)
+    assert ep.u[0] == pytest.approx(0.05, abs=1e-6)
+    # ill-defined setpoints refused: partly ignored body rates (PX4's mask), thrust ignored
+    _ap_setpoints(ep, t, t + 0.05, type_mask=mv.TYPE_MASK)
+    _ap_setpoints(ep, t, t + 0.05, type_mask=mv.TYPE_MASK_ARDUPILOT | mv.THROTTLE_IGNORE)
+    assert ep.refused["setpoint_ill_defined"] == 10
+    # GUID_OPTIONS read back as ArduPilot encodes integers (the value as a float)
+    c = mv.Codec(245, 191)
+    (reply, _), = ep.on_datagram(c.param_request_read("GUID_OPTIONS", 1, 1), GCS, t)
+    (pv,), _ = c.decode(reply)
+    assert pv.param_id.rstrip("\x00") == "GUID_OPTIONS" and pv.param_value == 8.0
+
+
+def test_ardupilot_guid_timeout_levels_and_keeps_the_mode(ap_ep):
+    ep = ap_ep
+    _cmd(ep, 0.0, mv.MAV_CMD_DO_SET_MODE, 1, 20)
+    _cmd(ep, 0.0, mv.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    last = _ap_setpoints(ep, 0.0, 1.0) - 0.01
+    ep.on_tick(last + 2.9)
+    assert not ep.timed_out and ep.plant.true_state[6] > 0.02  # rolling on the setpoint
+    ep.on_tick(last + 3.05)  # GUID_TIMEOUT (3 s): level, climb rate 0, still GUIDED_NOGPS and armed
+    assert ep.timed_out and ep.guided_timeouts == 1 and ep.mode == "guided_nogps" and ep.armed
+    for k in range(1, 150):
+        ep.on_tick(last + 3.05 + 0.01 * k)
+    assert abs(ep.plant.true_state[6]) < 0.01 and abs(ep.plant.true_state[5]) < 0.05
+    _ap_setpoints(ep, last + 5.0, last + 5.1)  # a new setpoint takes over again
+    assert not ep.timed_out
+
+
+def test_ardupilot_thrust_as_climb_rate_refused_by_the_flight(planned):
+    cfg, plan, sha, _ = planned
+    clock = SimClock()
+    ep = sitl_mavlink.make_endpoint(cfg, seed=3, autopilot="ardupilot", guid_options=0)
+    veh = LoopbackVehicle(ep, clock, plan.Ts)
+    fl = fly_mavlink(plan, sha, cfg, FlyOptions(), "mavlink://127.0.0.1:14580", vehicle=veh, clock=clock,
+                     sleep=clock.sleep, autopilot="ardupilot")
+    assert fl.status == "aborted" and "GUID_OPTIONS is 0" in fl.status_reason
+    assert not ep.armed and ep.mode == "alt_hold" and fl.extra["safe_mode"] == "none"
+
+
+def test_wrong_autopilot_named_from_the_heartbeat(planned):
+    cfg, plan, sha, _ = planned
+    clock = SimClock()
+    ep = sitl_mavlink.make_endpoint(cfg, seed=3, autopilot="ardupilot")
+    veh = LoopbackVehicle(ep, clock, plan.Ts)
+    fl = fly_mavlink(plan, sha, cfg, FlyOptions(), "mavlink://127.0.0.1:14580", vehicle=veh, clock=clock,
+                     sleep=clock.sleep)  # px4 expected
+    assert fl.status == "aborted" and "--autopilot ardupilot" in fl.status_reason
+
+
+def test_flight_through_the_ardupilot_personality(planned):
+    cfg, plan, sha, _ = planned
+    clock = SimClock()
+    ep = sitl_mavlink.make_endpoint(cfg, seed=3, autopilot="ardupilot")
+    veh = LoopbackVehicle(ep, clock, plan.Ts)
+    fl = fly_mavlink(plan, sha, cfg, FlyOptions(seed=3), "mavlink://127.0.0.1:14580", vehicle=veh, clock=clock,
+                     sleep=clock.sleep, autopilot="ardupilot")
+    assert fl.status == "completed", fl.status_reason
+    assert '"guided_nogps": "accepted"' in fl.extra["acks"] and fl.extra["autopilot"] == "ardupilot"
+    assert ep.mode == "hold" and ep.armed and ep.refused == {}  # handed to LOITER
+    assert tracking_errors(fl)["rms_ref_m"] < 0.05
+
+
+def test_mavlink_options_one_line_errors():
+    from lmpc_cli.mavlink_flight import check_options
+    for kw, opt in ((dict(safe_mode="rtl"), "--safe-mode"), (dict(start_tolerance_m=0.0), "--start-tolerance"),
+                    (dict(start_tolerance_m=math.nan), "--start-tolerance"), (dict(prestream_s=-1.0), "--pre-stream"),
+                    (dict(autopilot="apm"), "--autopilot")):
+        args = dict(safe_mode="land", start_tolerance_m=0.5, prestream_s=None, autopilot="px4") | kw
+        with pytest.raises(ConfigError, match=opt):
+            check_options(**args)
+
+
+@pytest.mark.realtime
+@pytest.mark.flaky(reruns=2, reruns_delay=1)
+def test_real_sockets_against_the_ardupilot_sitl(planned):
+    """A reduced flight (the plan through the ArduPilot personality over 127.0.0.1)."""
+    cfg, plan, sha, _ = planned
+    ev, info, stats = threading.Event(), {}, {}
+    th = threading.Thread(target=lambda: stats.update(sitl_mavlink.serve(
+        cfg, 0, stop_event=ev, seed=1, autopilot="ardupilot",
+        ready=lambda h, p: info.update(url=f"mavlink://{h}:{p}"))), daemon=True)
+    th.start()
+    t_end = time.monotonic() + 10
+    while "url" not in info and time.monotonic() < t_end:
+        time.sleep(0.01)
+    try:
+        fl = fly_mavlink(plan, sha, cfg, FlyOptions(seed=1), info["url"], autopilot="ardupilot")
+    finally:
+        ev.set()
+        th.join(5)
+    assert fl.status == "completed", fl.status_reason
+    assert stats["refused"] == {} and stats["guided_timeouts"] == 0 and stats["mode"] == "hold"
+    assert tracking_errors(fl)["rms_ref_m"] < 0.05

@@ -62,21 +62,43 @@ MAV_FRAME_BODY_FRD = 12
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_DENIED = 0, 1, 2
+MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED = 3, 4
 MAV_TYPE_QUADROTOR, MAV_TYPE_ONBOARD_CONTROLLER = 2, 18
-MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 12, 8
+MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID, MAV_AUTOPILOT_ARDUPILOTMEGA = 12, 8, 3
 MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
-MAV_ESTIMATOR_TYPE_MOCAP = 6
-#: SET_ATTITUDE_TARGET: ignore the body roll and pitch rates (bits 0, 1); attitude, yaw rate
-#: (feed-forward) and thrust are used
-TYPE_MASK = 0b011
+#: PX4's own ODOMETRY stream says MAV_ESTIMATOR_TYPE_AUTOPILOT (src/modules/mavlink/streams/ODOMETRY.hpp)
+MAV_ESTIMATOR_TYPE_AUTOPILOT = 8
+MAV_PARAM_TYPE_INT32 = 6
+MSG_ID_ATTITUDE_QUATERNION, MSG_ID_LOCAL_POSITION_NED = 31, 32
+#: SET_ATTITUDE_TARGET type_mask bits (common.xml ATTITUDE_TARGET_TYPEMASK)
+ROLL_RATE_IGNORE, PITCH_RATE_IGNORE, YAW_RATE_IGNORE = 1, 2, 4
+THRUST_BODY_SET, THROTTLE_IGNORE, ATTITUDE_IGNORE = 32, 64, 128
+#: PX4: attitude + thrust, body_yaw_rate as the yaw feed-forward (mavlink_receiver.cpp:
+#: handle_message_set_attitude_target takes the quaternion unless bit 7, body_yaw_rate as
+#: yaw_sp_move_rate unless bit 2, ``thrust`` as thrust_body[2] = -thrust unless bit 6 or 5)
+TYPE_MASK = ROLL_RATE_IGNORE | PITCH_RATE_IGNORE
+#: ArduPilot Copter: the three body rates are used together or ignored together, anything
+#: else is refused (GCS_MAVLink_Copter.cpp: handle_message_set_attitude_target, "The body
+#: rates are ill-defined"); we send the attitude and the thrust, all rates ignored
+TYPE_MASK_ARDUPILOT = ROLL_RATE_IGNORE | PITCH_RATE_IGNORE | YAW_RATE_IGNORE
 
-# PX4 modes (px4_custom_mode.h)
+# PX4 modes (src/modules/commander/px4_custom_mode.h: enum PX4_CUSTOM_MAIN_MODE, PX4_CUSTOM_SUB_MODE_AUTO;
+# the union px4_custom_mode puts main_mode in byte 2 and sub_mode in byte 3 of HEARTBEAT.custom_mode)
 PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL = 4, 6, 3
 PX4_SUB_AUTO_LOITER, PX4_SUB_AUTO_LAND = 3, 6
 SAFE_MODES = {"hold": (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER), "land": (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND)}
+
+# ArduCopter modes (ArduCopter/mode.h: enum class Mode::Number); HEARTBEAT.custom_mode is the number
+AP_STABILIZE, AP_ALT_HOLD, AP_GUIDED, AP_LOITER, AP_LAND, AP_BRAKE, AP_GUIDED_NOGPS = 0, 2, 4, 5, 9, 17, 20
+AP_MODE_NAMES = {AP_STABILIZE: "stabilize", AP_ALT_HOLD: "alt_hold", AP_GUIDED: "guided", AP_LOITER: "hold",
+                 AP_LAND: "land", AP_BRAKE: "brake", AP_GUIDED_NOGPS: "guided_nogps"}
+#: GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not a climb rate (ArduCopter/mode.h,
+#: ModeGuided::Option::SetAttitudeTarget_ThrustAsThrust = 1 << 3)
+GUID_OPTIONS_THRUST_AS_THRUST = 8
 
 #: our identity on the link (an onboard computer) and the vehicle's (autopilot 1 of system 1)
 OWN_SYSTEM, OWN_COMPONENT = 245, 191
@@ -98,7 +120,71 @@ def px4_mode_name(custom_mode: int) -> str:
     return f"mode.{main}.{sub}"
 
 
+def ardupilot_mode_name(custom_mode: int) -> str:
+    return AP_MODE_NAMES.get(int(custom_mode), f"mode.{int(custom_mode)}")
+
+
 OFFBOARD_MODE = px4_custom_mode(PX4_MAIN_OFFBOARD)
+
+
+@dataclasses.dataclass(frozen=True)
+class Autopilot:
+    """What differs between PX4 offboard and ArduPilot GUIDED_NOGPS (docs/px4.md, docs/ardupilot.md).
+
+    ``modes``: name -> (custom_mode in HEARTBEAT, DO_SET_MODE params 1-3); ``flight_mode``: the
+    mode the flight runs in; ``type_mask``: of SET_ATTITUDE_TARGET; ``prestream_s``: default
+    setpoint stream before the mode switch; ``mav_autopilot``: HEARTBEAT.autopilot."""
+
+    name: str
+    mav_autopilot: int
+    flight_mode: str
+    type_mask: int
+    prestream_s: float
+    modes: dict
+
+    def custom_mode(self, mode: str) -> int:
+        return self.modes[mode][0]
+
+    def set_mode_params(self, mode: str) -> tuple:
+        return self.modes[mode][1]
+
+    def mode_name(self, custom_mode: int) -> str:
+        return (px4_mode_name if self.name == "px4" else ardupilot_mode_name)(custom_mode)
+
+    def thrust(self, thrust_dev: float, hover_thrust: float, roll: float, pitch: float) -> float:
+        """The ``thrust`` field of a collective thrust deviation (m/s^2 along body z).
+
+        PX4: normalized collective thrust along body z, ``hover * (g + T) / g`` in [0, 1]
+        (mavlink_receiver.cpp fill_thrust: thrust_body[2] = -thrust). ArduPilot (GUID_OPTIONS
+        bit 3 set): the throttle, which ArduCopter raises by its angle boost 1/cos(tilt)
+        (mode_guided.cpp angle_control_run: set_throttle_out(thrust, true, ...)): the
+        collective is pre-multiplied by cos(roll) cos(pitch) of the setpoint."""
+        t = hover_thrust * (G + thrust_dev) / G
+        if self.name == "ardupilot":
+            t *= math.cos(roll) * math.cos(pitch)
+        return min(1.0, max(0.0, t))
+
+
+PX4 = Autopilot("px4", MAV_AUTOPILOT_PX4, "offboard", TYPE_MASK, 1.2, {
+    "offboard": (OFFBOARD_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0)),
+    "hold": (px4_custom_mode(*SAFE_MODES["hold"]), (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *SAFE_MODES["hold"])),
+    "land": (px4_custom_mode(*SAFE_MODES["land"]), (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *SAFE_MODES["land"])),
+    "position": (px4_custom_mode(PX4_MAIN_POSCTL), (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_POSCTL, 0)),
+})
+#: ArduCopter: DO_SET_MODE param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = the mode number
+#: (GCS_Common.cpp handle_command_do_set_mode -> _set_mode_common); hold = LOITER (needs a position
+#: estimate: the motion capture fed to EKF3 as ExternalNav gives it); no stream needed before the switch
+ARDUPILOT = Autopilot("ardupilot", MAV_AUTOPILOT_ARDUPILOTMEGA, "guided_nogps", TYPE_MASK_ARDUPILOT, 0.0, {
+    name: (number, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)) for number, name in AP_MODE_NAMES.items()
+})
+AUTOPILOTS = {"px4": PX4, "ardupilot": ARDUPILOT}
+
+
+def autopilot(name: str, option: str = "--autopilot") -> Autopilot:
+    """The Autopilot called ``name``; ConfigError naming ``option`` otherwise."""
+    if name not in AUTOPILOTS:
+        raise ConfigError(f"{option}: expected one of {', '.join(AUTOPILOTS)}, got {name!r}")
+    return AUTOPILOTS[name]
 
 
 # ----------------------------------------------------------------------------- frames
@@ -230,12 +316,13 @@ class Codec:
         return good, bad
 
     # -- vehicle -> controller
-    def heartbeat(self, custom_mode: int, armed: bool, vehicle: bool = True, status: int | None = None) -> bytes:
+    def heartbeat(self, custom_mode: int, armed: bool, vehicle: bool = True, status: int | None = None,
+                  autopilot_id: int = MAV_AUTOPILOT_PX4) -> bytes:
         m = mavlink2()
         base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
         if vehicle:
             st = status if status is not None else (MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY)
-            return self.pack(m.MAVLink_heartbeat_message(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base,
+            return self.pack(m.MAVLink_heartbeat_message(MAV_TYPE_QUADROTOR, autopilot_id, base,
                                                          custom_mode, st, 3))
         return self.pack(m.MAVLink_heartbeat_message(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0,
                                                      MAV_STATE_ACTIVE, 3))
@@ -251,7 +338,26 @@ class Codec:
         return self.pack(m.MAVLink_odometry_message(
             int(time_usec), MAV_FRAME_LOCAL_NED, frame, float(p[0]), float(p[1]), float(p[2]),
             [float(c) for c in q], float(v[0]), float(v[1]), float(v[2]), math.nan, math.nan, math.nan,
-            nan21, nan21, 0, MAV_ESTIMATOR_TYPE_MOCAP, 100))
+            nan21, nan21, 0, MAV_ESTIMATOR_TYPE_AUTOPILOT, 100))
+
+    def local_position_attitude(self, x, time_boot_ms: int) -> bytes:
+        """LOCAL_POSITION_NED + ATTITUDE_QUATERNION of a package state (9,) in one datagram
+        (what ArduPilot streams; it sends no ODOMETRY)."""
+        m = mavlink2()
+        p, v, q = state_to_ned(x)
+        t = int(time_boot_ms) & 0xFFFFFFFF
+        return (self.pack(m.MAVLink_local_position_ned_message(t, *(float(c) for c in p), *(float(c) for c in v)))
+                + self.pack(m.MAVLink_attitude_quaternion_message(t, *(float(c) for c in q), 0.0, 0.0, 0.0)))
+
+    def param_value(self, name: str, value: float, index: int = 0, count: int = 1) -> bytes:
+        """PARAM_VALUE of an integer parameter, the value as a float (ArduPilot's encoding)."""
+        m = mavlink2()
+        return self.pack(m.MAVLink_param_value_message(name.encode(), float(value), MAV_PARAM_TYPE_INT32,
+                                                       count, index))
+
+    def param_request_read(self, name: str, target_system: int, target_component: int) -> bytes:
+        m = mavlink2()
+        return self.pack(m.MAVLink_param_request_read_message(target_system, target_component, name.encode(), -1))
 
     def command_ack(self, command: int, result: int, target_system: int, target_component: int) -> bytes:
         m = mavlink2()
@@ -259,14 +365,14 @@ class Codec:
 
     # -- controller -> vehicle
     def attitude_target(self, roll: float, pitch: float, yaw_sp: float, yaw_rate: float, thrust_norm: float,
-                        target_system: int, target_component: int) -> bytes:
+                        target_system: int, target_component: int, type_mask: int = TYPE_MASK) -> bytes:
         """SET_ATTITUDE_TARGET of a package attitude setpoint (rad), the yaw rate (rad/s, about
         the package's z up) and the normalized thrust."""
         m = mavlink2()
         q = attitude_to_ned(roll, pitch, yaw_sp)
         return self.pack(m.MAVLink_set_attitude_target_message(
-            self.boot_ms(), target_system, target_component, TYPE_MASK, [float(c) for c in q], 0.0, 0.0,
-            float(-yaw_rate), float(thrust_norm)))
+            self.boot_ms(), target_system, target_component, type_mask, [float(c) for c in q], 0.0, 0.0,
+            0.0 if type_mask & YAW_RATE_IGNORE else float(-yaw_rate), float(thrust_norm)))
 
     def command_long(self, command: int, params, target_system: int, target_component: int,
                      confirmation: int = 0) -> bytes:
@@ -333,8 +439,10 @@ class MavlinkVehicle:
     Only messages from the vehicle's address (once known) and system/component are accepted.
     """
 
-    def __init__(self, url: str, hover_thrust: float, Ts: float, clock=time.perf_counter):
+    def __init__(self, url: str, hover_thrust: float, Ts: float, clock=time.perf_counter,
+                 autopilot: Autopilot | str = "px4"):
         host, port, self.target_system, self.target_component = parse_url(url)
+        self.autopilot = AUTOPILOTS[autopilot] if isinstance(autopilot, str) else autopilot
         self.name, self.hover_thrust, self.Ts, self.clock = str(url), float(hover_thrust), float(Ts), clock
         self.codec = Codec(OWN_SYSTEM, OWN_COMPONENT)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -369,6 +477,8 @@ class MavlinkVehicle:
         self.armed: bool | None = None
         self.system_status: int | None = None
         self.acks: dict[int, int] = {}   # command -> newest result
+        self.params: dict[str, float] = {}  # PARAM_VALUE received: name -> value
+        self.autopilot_id: int | None = None  # HEARTBEAT.autopilot of the vehicle
         self.yaw_sp = 0.0
         self._lpn = None  # LOCAL_POSITION_NED waiting for its ATTITUDE_QUATERNION
         self._stamp = -math.inf
@@ -390,19 +500,29 @@ class MavlinkVehicle:
     def send_setpoint(self, u_dev) -> None:
         """SET_ATTITUDE_TARGET of the input deviation (roll_cmd, pitch_cmd, yaw_rate_cmd, thrust);
         the yaw setpoint integrates the yaw rate over a period."""
-        u = np.asarray(u_dev, dtype=float)
-        self.yaw_sp += float(u[2]) * self.Ts
-        self._send(self.codec.attitude_target(float(u[0]), float(u[1]), self.yaw_sp, float(u[2]),
-                                              thrust_to_normalized(float(u[3]), self.hover_thrust),
-                                              self.target_system, self.target_component), "setpoint")
+        roll, pitch, yaw_rate, thrust = (float(c) for c in u_dev)
+        self.yaw_sp += yaw_rate * self.Ts
+        ap = self.autopilot
+        self._send(self.codec.attitude_target(roll, pitch, self.yaw_sp, yaw_rate,
+                                              ap.thrust(thrust, self.hover_thrust, roll, pitch),
+                                              self.target_system, self.target_component, ap.type_mask), "setpoint")
 
     def send_command(self, command: int, *params: float) -> None:
         self.acks.pop(command, None)
         self._send(self.codec.command_long(command, params, self.target_system, self.target_component),
                    f"command_{command}")
 
-    def set_mode(self, main: int, sub: int = 0) -> None:
-        self.send_command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+    def set_mode(self, mode: str) -> None:
+        """DO_SET_MODE to the autopilot's mode called ``mode`` (offboard, guided_nogps, hold, land)."""
+        self.send_command(MAV_CMD_DO_SET_MODE, *self.autopilot.set_mode_params(mode))
+
+    def request_interval(self, message_id: int, interval_s: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: stream ``message_id`` every ``interval_s`` (param2 in us)."""
+        self.send_command(MAV_CMD_SET_MESSAGE_INTERVAL, message_id, interval_s * 1e6)
+
+    def request_param(self, name: str) -> None:
+        self.params.pop(name, None)
+        self._send(self.codec.param_request_read(name, self.target_system, self.target_component), "param_request")
 
     def arm(self, armed: bool = True) -> None:
         self.send_command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if armed else 0.0)
@@ -426,6 +546,7 @@ class MavlinkVehicle:
                 if self.address is None:
                     self.address = addr
                 self.received["heartbeat"] += 1
+                self.autopilot_id = int(msg.autopilot)
                 self.custom_mode = int(msg.custom_mode)
                 self.armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
                 self.system_status = int(msg.system_status)
@@ -438,6 +559,10 @@ class MavlinkVehicle:
                     self.acks[int(msg.command)] = int(msg.result)
                 else:
                     self.dropped["foreign_system"] += 1
+            elif kind == "PARAM_VALUE":
+                self.received["param_value"] += 1
+                name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+                self.params[name.rstrip("\x00")] = float(msg.param_value)
             elif kind == "ODOMETRY":
                 st = self._state(msg.time_usec * 1e-6, [msg.x, msg.y, msg.z], [msg.vx, msg.vy, msg.vz], msg.q,
                                  int(msg.child_frame_id), now)
@@ -486,7 +611,7 @@ class MavlinkVehicle:
 
     @property
     def mode(self) -> str | None:
-        return None if self.custom_mode is None else px4_mode_name(self.custom_mode)
+        return None if self.custom_mode is None else self.autopilot.mode_name(self.custom_mode)
 
     def stats(self) -> dict:
         return {"received": dict(self.received), "dropped": dict(self.dropped), "sent": dict(self.sent),
