@@ -26,8 +26,10 @@ CONFIG_DEPS ?= $(shell $(PY) -c 'import sys; from lmpc_cli.stages import config_
   print(" ".join(config_inputs(sys.argv[1])))' $(CONFIG) 2>/dev/null)
 LMPC_FLAGS ?= -q
 # the plant of make trials' flights: sim, linear, udp://HOST:PORT or mavlink://HOST:PORT (a running
-# lmpc sitl [--protocol mavlink], docs/px4.md)
+# lmpc sitl [--protocol mavlink], docs/px4.md); PLANT_FLAGS: lmpc fly's options for that plant, e.g.
+# "--autopilot ardupilot" (docs/ardupilot.md), "--rt-priority 50", "--safe-mode hold"
 PLANT ?= sim
+PLANT_FLAGS ?=
 
 .PHONY: all setup test demo trials report bench clean-runs mutants FORCE
 all: test
@@ -75,7 +77,7 @@ $(OUT)/trial_1/plan.h5: $(OUT)/config.yaml
 define TRIAL_RULES
 $(OUT)/trial_$(1)/flight.h5: $(OUT)/trial_$(1)/plan.h5
 	@rm -f $$@
-	$(LMPC) fly $$< -o $$@ --aborted-out $(OUT)/trial_$(1)/flight.aborted.h5 --trial $(1) --plant $(PLANT) $(LMPC_FLAGS)
+	$(LMPC) fly $$< -o $$@ --aborted-out $(OUT)/trial_$(1)/flight.aborted.h5 --trial $(1) --plant $(PLANT) $(PLANT_FLAGS) $(LMPC_FLAGS)
 endef
 
 # lmpc learn, or: the flight is an aborted one (older lmpc) -> set it aside, fly again, learn.
@@ -83,7 +85,7 @@ endef
 LEARN = $(LMPC) learn $(1) $(3) -o $(2) || { rc=$$$$?; \
 	  if $(LMPC) info $(1) 2>/dev/null | grep -q '"status": "aborted"'; then \
 	    mv -f $(1) $(dir $(1))flight.aborted.h5 && echo "$(1): aborted flight set aside as flight.aborted.h5; flying again" && \
-	    $(LMPC) fly $(dir $(1))plan.h5 -o $(1) --aborted-out $(dir $(1))flight.aborted.h5 --trial $(4) --plant $(PLANT) $(LMPC_FLAGS) && \
+	    $(LMPC) fly $(dir $(1))plan.h5 -o $(1) --aborted-out $(dir $(1))flight.aborted.h5 --trial $(4) --plant $(PLANT) $(PLANT_FLAGS) $(LMPC_FLAGS) && \
 	    $(LMPC) learn $(1) $(3) -o $(2); else exit $$$$rc; fi; }
 
 define LATER_TRIAL_RULES

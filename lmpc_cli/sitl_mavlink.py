@@ -296,7 +296,8 @@ class ArduPilotEndpoint(Px4Endpoint):
       param2 = the mode number of ArduCopter/mode.h) to GUIDED_NOGPS (20), LAND (9), LOITER (5:
       hold, needs the position estimate it has from the motion capture), BRAKE, ALT_HOLD,
       STABILIZE is accepted at once, no setpoint stream needed; any other number fails
-      (``MAV_RESULT_FAILED``);
+      (``MAV_RESULT_FAILED``), a base mode without the custom-mode flag is unsupported
+      (GCS_Common.cpp ``_set_mode_common``);
     * arming is accepted in every one of these modes but LAND (ModeLand::allows_arming), refused
       (``MAV_RESULT_FAILED``) there;
     * ``SET_ATTITUDE_TARGET`` is ignored outside GUIDED/GUIDED_NOGPS, and refused with the thrust
@@ -384,8 +385,10 @@ class ArduPilotEndpoint(Px4Endpoint):
             self._integrate_to(now)
         if cmd == mv.MAV_CMD_DO_SET_MODE:
             number = int(msg.param2)
-            if not int(msg.param1) & mv.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or number not in mv.AP_MODE_NAMES:
-                result = mv.MAV_RESULT_FAILED
+            if not int(msg.param1) & mv.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                result = mv.MAV_RESULT_UNSUPPORTED  # GCS_Common.cpp _set_mode_common: custom modes only
+            elif number not in mv.AP_MODE_NAMES:
+                result = mv.MAV_RESULT_FAILED       # set_mode() refused
             else:
                 mode = mv.AP_MODE_NAMES[number]
                 if mode == "guided_nogps" and self.mode != "guided_nogps":

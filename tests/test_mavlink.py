@@ -561,7 +561,7 @@ def test_ardupilot_handshake_in_order_and_out_of_order(ap_ep):
     assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 9) == R.MAV_RESULT_ACCEPTED and ep.mode == "land"
     assert _cmd(ep, t, R.MAV_CMD_COMPONENT_ARM_DISARM, 1) == R.MAV_RESULT_FAILED and not ep.armed  # not in LAND
     assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 99) == R.MAV_RESULT_FAILED  # no such mode
-    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 0, 20) == R.MAV_RESULT_FAILED  # custom-mode flag missing
+    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 0, 20) == R.MAV_RESULT_UNSUPPORTED  # custom-mode flag missing
     # no state stream until asked for (ArduPilot sends no ODOMETRY)
     assert [d for d, _, st in ep.on_tick(t) if st] == []
     assert _cmd(ep, t, R.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 10000) == R.MAV_RESULT_ACCEPTED
