@@ -1,4 +1,7 @@
-r"""The real-time flight over MAVLink 2 against PX4: ``lmpc fly --plant mavlink://HOST:PORT``.
+r"""The real-time flight over MAVLink 2 against PX4: ``lmpc fly --plant mavlink://HOST:PORT``
+(or ArduPilot Copter in GUIDED_NOGPS, ``--autopilot ardupilot``: the state requested with
+``MAV_CMD_SET_MESSAGE_INTERVAL`` as LOCAL_POSITION_NED + ATTITUDE_QUATERNION, ``GUID_OPTIONS``
+read and bit 3 required, no setpoint stream needed before the mode switch; docs/ardupilot.md).
 
 The loop of :func:`lmpc_cli.realtime.fly_udp` (the step, its safety checks, its record and
 its log are those of :mod:`lmpc_cli.flight`; the pacing, the tick phase, the prediction

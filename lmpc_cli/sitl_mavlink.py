@@ -13,8 +13,9 @@ real time; the wire is :mod:`lmpc_cli.plants.mavlink`. It accepts only what PX4 
 * arming (``MAV_CMD_COMPONENT_ARM_DISARM``) is refused (``MAV_RESULT_DENIED``) unless in
   offboard; disarming is accepted;
 * in offboard and armed, each setpoint is applied at its arrival and held; after
-  ``com_of_loss_t`` s (PX4's ``COM_OF_LOSS_T``, default 1 s) without one it fails safe to
-  ``failsafe`` (``land``, PX4's usual ``COM_OBL_RC_ACT`` without RC, or ``hold``);
+  ``com_of_loss_t`` s (PX4's ``COM_OF_LOSS_T``, default 1 s) without one it fails safe:
+  Hold for ``com_fail_act_t`` s (``COM_FAIL_ACT_T``, default 5 s), then ``failsafe``
+  (``COM_OBL_RC_ACT``: ``land`` or ``hold``);
 * in hold and land its own position loop flies (a PD on position through the same inner
   loop; land descends at 0.5 m/s and disarms ``land_depth`` m below where it started);
 * it sends ``ODOMETRY`` (velocity in ``MAV_FRAME_BODY_FRD``, as PX4) every Ts and a
@@ -24,6 +25,8 @@ real time; the wire is :mod:`lmpc_cli.plants.mavlink`. It accepts only what PX4 
 * messages for another system, of unused types, or not MAVLink at all are counted and
   ignored; the outgoing states (and with ``impair_commands`` the incoming messages) suffer
   the seeded loss/delay/jitter of :func:`lmpc_cli.sitl.impair`.
+
+:class:`ArduPilotEndpoint` is ArduPilot Copter's GUIDED_NOGPS instead (``autopilot="ardupilot"``).
 """
 
 from __future__ import annotations

@@ -28,9 +28,12 @@ in NED/FRD (yaw_sp: the integral of the yaw-rate input, kept by :class:`MavlinkV
 ``MPC_THR_HOVER``).
 
 **Modes**: PX4's ``custom_mode`` (main mode in bits 16-23, sub mode in bits 24-31):
-offboard (6), auto-loiter (4, 3) = hold, auto-land (4, 6); set with ``COMMAND_LONG``
+offboard (6), auto-loiter (4, 3) = hold, auto-land (4, 6); ArduPilot Copter's mode number
+(GUIDED_NOGPS 20, LOITER 5 = hold, LAND 9); set with ``COMMAND_LONG``
 ``MAV_CMD_DO_SET_MODE``, armed with ``MAV_CMD_COMPONENT_ARM_DISARM``; answered by
-``COMMAND_ACK``.
+``COMMAND_ACK``. What differs between the two autopilots is one :class:`Autopilot` each
+(:data:`PX4`, :data:`ARDUPILOT`; every number with its source file there and in
+docs/px4.md, docs/ardupilot.md).
 
 Everything received is validated: bytes that are not a MAVLink message (``garbage``), a
 message from another address (``foreign_address``) or another system/component
