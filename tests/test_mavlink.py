@@ -666,3 +666,23 @@ def test_real_sockets_against_the_ardupilot_sitl(planned):
     assert fl.status == "completed", fl.status_reason
     assert stats["refused"] == {} and stats["guided_timeouts"] == 0 and stats["mode"] == "hold"
     assert tracking_errors(fl)["rms_ref_m"] < 0.05
+
+
+def test_rt_priority_recorded_and_refusal_said(planned, monkeypatch):
+    from lmpc_cli import mavlink_flight
+    cfg, plan, sha, d = planned
+    for granted, want in ((("policy", "param"), 20), (None, -1)):
+        monkeypatch.setattr(mavlink_flight, "set_realtime_priority", lambda p, g=granted: g)
+        monkeypatch.setattr(mavlink_flight, "restore_priority", lambda old: None)
+        clock = SimClock()
+        ep = sitl_mavlink.make_endpoint(cfg, seed=3)
+        fl = fly_mavlink(plan, sha, cfg, FlyOptions(), "mavlink://127.0.0.1:14580", vehicle=LoopbackVehicle(
+            ep, clock, plan.Ts), clock=clock, sleep=clock.sleep, rt_priority=20)
+        assert fl.extra["rt_priority"] == want
+    # the command line says so when SCHED_FIFO is refused (here: no vehicle, a short handshake)
+    from typer.testing import CliRunner
+    from lmpc_cli.cli import app
+    res = CliRunner().invoke(app, ["fly", str(d / "plan.h5"), "-o", str(d / "rt.h5"), "--plant",
+                                   "mavlink://127.0.0.1:9", "--handshake-timeout", "0.2", "--rt-priority", "20"])
+    assert res.exit_code == 1
+    assert "--rt-priority 20: SCHED_FIFO was not permitted" in res.output
