@@ -301,8 +301,8 @@ class ArduPilotEndpoint(Px4Endpoint):
       STABILIZE is accepted at once, no setpoint stream needed; any other number fails
       (``MAV_RESULT_FAILED``), a base mode without the custom-mode flag is unsupported
       (GCS_Common.cpp ``_set_mode_common``);
-    * arming is accepted in every one of these modes but LAND (ModeLand::allows_arming), refused
-      (``MAV_RESULT_FAILED``) there;
+    * arming is accepted in every one of these modes but LAND and BRAKE (their
+      ``allows_arming`` is false in ArduCopter/mode.h), refused (``MAV_RESULT_FAILED``) there;
     * ``SET_ATTITUDE_TARGET`` is ignored outside GUIDED/GUIDED_NOGPS, and refused with the thrust
       ignored, the body rates partly ignored or a non-unit quaternion
       (GCS_MAVLink_Copter.cpp handle_message_set_attitude_target); its ``thrust`` is the
@@ -408,9 +408,9 @@ class ArduPilotEndpoint(Px4Endpoint):
                 self.intervals[mid] = interval_us * 1e-6 if interval_us > 0 else 0.1
         elif cmd == mv.MAV_CMD_COMPONENT_ARM_DISARM:
             if msg.param1 >= 0.5:
-                if self.mode == "land":
+                if self.mode in ("land", "brake"):  # ModeLand/ModeBrake::allows_arming() is false
                     result = mv.MAV_RESULT_FAILED
-                    self.refused["arm_in_land"] += 1
+                    self.refused[f"arm_in_{self.mode}"] += 1
                 elif not self.armed:
                     self.z_start = float(self.plant.true_state[2])
                     self._set(now, self.mode, True)

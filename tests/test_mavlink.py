@@ -560,6 +560,8 @@ def test_ardupilot_handshake_in_order_and_out_of_order(ap_ep):
     assert ep.refused["setpoint_outside_guided"] == 20 and not ep.u.any()
     assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 9) == R.MAV_RESULT_ACCEPTED and ep.mode == "land"
     assert _cmd(ep, t, R.MAV_CMD_COMPONENT_ARM_DISARM, 1) == R.MAV_RESULT_FAILED and not ep.armed  # not in LAND
+    assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 17) == R.MAV_RESULT_ACCEPTED and ep.mode == "brake"
+    assert _cmd(ep, t, R.MAV_CMD_COMPONENT_ARM_DISARM, 1) == R.MAV_RESULT_FAILED and not ep.armed  # nor in BRAKE
     assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 1, 99) == R.MAV_RESULT_FAILED  # no such mode
     assert _cmd(ep, t, R.MAV_CMD_DO_SET_MODE, 0, 20) == R.MAV_RESULT_UNSUPPORTED  # custom-mode flag missing
     # no state stream until asked for (ArduPilot sends no ODOMETRY)
