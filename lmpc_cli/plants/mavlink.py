@@ -261,21 +261,11 @@ def state_to_ned(x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def state_from_ned(p_ned, v_ned, q, yaw_near: float = 0.0, velocity_frame: int = MAV_FRAME_LOCAL_NED) -> np.ndarray:
     """The package state (9,) of a NED position, a velocity (in ``velocity_frame``: local NED
     or body FRD) and a quaternion NED<-FRD; yaw unwrapped next to ``yaw_near``."""
-    # plain floats, not numpy: this runs once a tick on the real-time path (~4x faster on 3-vectors)
-    w, x, y, z = (float(c) for c in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z) or 1e-300
-    w, x, y, z = w / n, x / n, y / n, z / n
-    vx, vy, vz = (float(c) for c in v_ned)
-    if velocity_frame == MAV_FRAME_BODY_FRD:  # R(q) v, body FRD -> local NED
-        vx, vy, vz = ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
-                      2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
-                      2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    px, py, pz = (float(c) for c in p_ned)
-    # P = diag(1, -1, -1): (N, E, D) -> (N, W, U); FRD (roll, pitch, yaw) -> (roll, -pitch, -yaw)
-    return np.array([px, -py, -pz, vx, -vy, -vz, roll, -pitch, unwrap(-yaw, yaw_near)])
+    v = np.asarray(v_ned, dtype=float)
+    if velocity_frame == MAV_FRAME_BODY_FRD:
+        v = quaternion_to_matrix(q) @ v
+    roll, pitch, yaw = attitude_from_ned(q)
+    return np.concatenate([vector_from_ned(p_ned), vector_from_ned(v), [roll, pitch, unwrap(yaw, yaw_near)]])
 
 
 # ----------------------------------------------------------------------------- the codec
