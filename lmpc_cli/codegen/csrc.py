@@ -37,6 +37,9 @@ SOLVER_C = r"""/* lmpc.c: the parametrized MPC (28)/(41) with the GFDG solver an
 #define NN LMPC_N
 #define MM LMPC_M
 #define SS LMPC_S
+#if LMPC_SC != LMPC_S
+#error "lmpc.c: the constraint instants must be as many as the basis functions (T_c square)"
+#endif
 
 #if LMPC_COMPACT
 static void interval_of(int k, int *jj, int *d);
@@ -57,7 +60,7 @@ static int W[NW];
 static unsigned char inW[NW];
 static lmpc_real side[NW], val[NW], Lc[NW * (NW + 1) / 2], r0[NW], q0[NW], q1[NW], qW[NW];
 static lmpc_real gbuf[NY], rbuf[NW], un_ref[NW], q_prev[NW], u_prev[NW], qb[NW], ubar[NW], qn[NW], un[NW];
-static lmpc_real eta_x[NX], y[NY], z[NX + NW], bneg[NY], c2[NY], e2[NW], q2[NW], dx[NX], dy[NY], tx[NX];
+static lmpc_real eta_x[NX], y[NY], bneg[NY], c2[NY], e2[NW], q2[NW], dx[NX], dy[NY], tx[NX];
 static lmpc_real st_bdyn[NX], st_b0[NN], st_lb[NW], st_ub[NW], st_ur0[MM];
 #if LMPC_COMPACT
 static lmpc_real st_ur0w[NW];
@@ -119,51 +122,165 @@ static void spmvT(const lmpc_csr *A, const lmpc_real *restrict x, lmpc_real *res
     }
 }
 
-/* The structure of A_eq = [A_x, A_w; E0, 0] (lmpc_cli.problem.build): A_x = A kron I_s - I_n kron M^T,
- * A_w = B_u F^{-1} = B kron T_c^{-1}, E0 = I_n kron tau(0)^T; products with the small factors */
-static lmpc_real tm_[MM * SS];
-
-/* out (NW) = A_w^T x (x of NY) */
-static void awT_mul(const lmpc_real *restrict x, lmpc_real *restrict out)
+/* o[0..SS) += sum_r A[r SS + .] x[r] for a dense row-major A (rows x SS), four rows per pass (as mvT_acc;
+ * SS is a constant: the loops over it vectorize without an epilogue when SS is even) */
+static inline void acc_ss(lmpc_real *restrict o, const lmpc_real *restrict A, const int rows,
+                          const lmpc_real *restrict x)
 {
-    int i, l, a, r;
-    for (i = 0; i < MM * SS; ++i) { tm_[i] = LR(0.0); out[i] = LR(0.0); }
-    for (l = 0; l < NN; ++l)
-        for (i = 0; i < MM; ++i) {
-            const lmpc_real bli = lmpc_B[l * MM + i];
-            if (bli != LR(0.0))
-                for (a = 0; a < SS; ++a) tm_[i * SS + a] += bli * x[l * SS + a];
-        }
-    (void)r;
-    for (i = 0; i < MM; ++i) mvT_acc(lmpc_Tci, SS, SS, tm_ + i * SS, out + i * SS);   /* out_i = T_c^{-T} tm_i */
+    int r = 0, a;
+    for (; r + 3 < rows; r += 4) {
+        const lmpc_real x0 = x[r], x1 = x[r + 1], x2 = x[r + 2], x3 = x[r + 3];
+        const lmpc_real *restrict a0 = A + r * SS;
+        const lmpc_real *restrict a1 = a0 + SS;
+        const lmpc_real *restrict a2 = a1 + SS;
+        const lmpc_real *restrict a3 = a2 + SS;
+        for (a = 0; a < SS; ++a) o[a] = o[a] + a0[a] * x0 + a1[a] * x1 + a2[a] * x2 + a3[a] * x3;
+    }
+    for (; r + 1 < rows; r += 2) {
+        const lmpc_real x0 = x[r], x1 = x[r + 1];
+        const lmpc_real *restrict a0 = A + r * SS;
+        const lmpc_real *restrict a1 = a0 + SS;
+        for (a = 0; a < SS; ++a) o[a] = o[a] + a0[a] * x0 + a1[a] * x1;
+    }
+    for (; r < rows; ++r) {
+        const lmpc_real x0 = x[r];
+        const lmpc_real *restrict a0 = A + r * SS;
+        for (a = 0; a < SS; ++a) o[a] += a0[a] * x0;
+    }
 }
 
-/* out (NX) = the x-rows of A_w v (v of NW; the last n rows of A_w are zero) */
+/* 1 if the n entries of v are all zero */
+static int all_zero(const lmpc_real *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (v[i] != LR(0.0)) return 0;
+    return 1;
+}
+
+/* Products with L^{-1} by its blocks: the states fall into LMPC_NCMP components (lmpc_cmp_ptr,
+ * lmpc_cmp_st; state t owns the rows t SS .. t SS + SS - 1 and NX + t) and the blocks of L^{-1}
+ * between two components are zero (lmpc_cli.codegen.generator.linv_components). out += M xs for
+ * a matrix M of NY rows and R columns per state p (xs[p R + l]), stored by component (c states):
+ * for each state t of it the (c R) x SS block of t's x rows (row k R + l: the column of its k-th
+ * state's entry l); then for each state t its E0 row (the c R entries). A component whose entries
+ * of xs are all zero is skipped. */
+static lmpc_real xg_[NX];
+
+static void bsp_acc(const lmpc_real *restrict V, const int R, const lmpc_real *restrict xs,
+                    lmpc_real *restrict out)
+{
+    int g, k, l, ti;
+    const lmpc_real *restrict v = V;
+    for (g = 0; g < LMPC_NCMP; ++g) {
+        const int32_t *st = lmpc_cmp_st + lmpc_cmp_ptr[g];
+        const int c = lmpc_cmp_ptr[g + 1] - lmpc_cmp_ptr[g], rows = c * R;
+        for (k = 0; k < c; ++k)
+            for (l = 0; l < R; ++l) xg_[k * R + l] = xs[st[k] * R + l];
+        if (all_zero(xg_, rows)) { v += (long)rows * c * (SS + 1); continue; }
+        for (ti = 0; ti < c; ++ti, v += (long)rows * SS) acc_ss(out + st[ti] * SS, v, rows, xg_);
+        for (ti = 0; ti < c; ++ti, v += rows) {   /* the E0 rows: dot products, four partial sums */
+            lmpc_real s0 = LR(0.0), s1 = LR(0.0), s2 = LR(0.0), s3 = LR(0.0);
+            for (k = 0; k + 3 < rows; k += 4) {
+                s0 += v[k] * xg_[k];
+                s1 += v[k + 1] * xg_[k + 1];
+                s2 += v[k + 2] * xg_[k + 2];
+                s3 += v[k + 3] * xg_[k + 3];
+            }
+            for (; k < rows; ++k) s0 += v[k] * xg_[k];
+            out[NX + st[ti]] += (s0 + s1) + (s2 + s3);
+        }
+    }
+}
+
+/* out = L^{-1} x (x of NY) */
+static void linv_mul(const lmpc_real *restrict x, lmpc_real *restrict out)
+{
+    int i;
+    for (i = 0; i < NY; ++i) out[i] = LR(0.0);
+    bsp_acc(lmpc_linvx, SS, x, out);
+    bsp_acc(lmpc_linv0, 1, x + NX, out);
+}
+
+/* The structure of A_eq = [A_x, A_w; E0, 0] (lmpc_cli.problem.build): A_x = A kron I_s - I_n kron M^T,
+ * A_w = B_u F^{-1} = B kron T_c^{-1}, E0 = I_n kron tau(0)^T; products with the small factors
+ * (A and B by their nonzeros: lmpc_Ar/lmpc_Ac by rows/columns, lmpc_Bc/lmpc_Br by columns/rows) */
+static lmpc_real tm_[MM * SS];
+static unsigned char tnz_[MM];
+
+/* out (NW) = A_w^T x (x of NY): out_i = T_c^{-T} (sum_l B_li x_l) */
+static void awT_mul(const lmpc_real *restrict x, lmpc_real *restrict out)
+{
+    int i, q, a;
+    for (i = 0; i < MM; ++i) {
+        lmpc_real t[SS];
+        lmpc_real *restrict o = out + i * SS;
+        const int q1 = lmpc_Bc_ptr[i + 1];
+        for (a = 0; a < SS; ++a) t[a] = LR(0.0);
+        for (q = lmpc_Bc_ptr[i]; q + 1 < q1; q += 2) {   /* t = sum_l B_li x_l, two nonzeros per pass */
+            const lmpc_real b0 = lmpc_Bc_val[q], b1 = lmpc_Bc_val[q + 1];
+            const lmpc_real *restrict x0 = x + lmpc_Bc_row[q] * SS;
+            const lmpc_real *restrict x1 = x + lmpc_Bc_row[q + 1] * SS;
+            for (a = 0; a < SS; ++a) t[a] = t[a] + b0 * x0[a] + b1 * x1[a];
+        }
+        if (q < q1) {
+            const lmpc_real b0 = lmpc_Bc_val[q];
+            const lmpc_real *restrict x0 = x + lmpc_Bc_row[q] * SS;
+            for (a = 0; a < SS; ++a) t[a] += b0 * x0[a];
+        }
+        for (a = 0; a < SS; ++a) o[a] = LR(0.0);
+        acc_ss(o, lmpc_Tci, SS, t);   /* out_i = T_c^{-T} t */
+    }
+}
+
+/* out (NX) = the x-rows of A_w v (v of NW; the last n rows of A_w are zero): out_l = sum_i B_li T_c^{-1} v_i;
+ * an input whose SS entries of v are zero adds nothing (skipped) */
 static void aw_mul(const lmpc_real *restrict v, lmpc_real *restrict out)
 {
-    int i, l, a, r;
-    (void)r;
-    for (i = 0; i < MM; ++i) mvT(lmpc_TciT, SS, SS, v + i * SS, tm_ + i * SS);   /* tm_i = T_c^{-1} v_i */
-    for (l = 0; l < NN * SS; ++l) out[l] = LR(0.0);
-    for (l = 0; l < NN; ++l)
-        for (i = 0; i < MM; ++i) {
-            const lmpc_real bli = lmpc_B[l * MM + i];
-            if (bli != LR(0.0))
-                for (a = 0; a < SS; ++a) out[l * SS + a] += bli * tm_[i * SS + a];
+    int i, l, a, q;
+    for (i = 0; i < MM; ++i) {
+        const lmpc_real *restrict vi = v + i * SS;
+        lmpc_real *restrict t = tm_ + i * SS;
+        tnz_[i] = (unsigned char)!all_zero(vi, SS);
+        if (!tnz_[i]) continue;
+        for (a = 0; a < SS; ++a) t[a] = LR(0.0);
+        acc_ss(t, lmpc_TciT, SS, vi);   /* tm_i = T_c^{-1} v_i */
+    }
+    for (l = 0; l < NN; ++l) {
+        lmpc_real *restrict o = out + l * SS;
+        const lmpc_real *restrict t0 = 0;
+        lmpc_real b0 = LR(0.0);
+        for (a = 0; a < SS; ++a) o[a] = LR(0.0);
+        for (q = lmpc_Br_ptr[l]; q < lmpc_Br_ptr[l + 1]; ++q) {   /* two nonzero terms per pass */
+            const int ci = lmpc_Br_col[q];
+            if (tnz_[ci]) {
+                if (t0) {
+                    const lmpc_real b1 = lmpc_Br_val[q];
+                    const lmpc_real *restrict t1 = tm_ + ci * SS;
+                    for (a = 0; a < SS; ++a) o[a] = o[a] + b0 * t0[a] + b1 * t1[a];
+                    t0 = 0;
+                } else {
+                    b0 = lmpc_Br_val[q];
+                    t0 = tm_ + ci * SS;
+                }
+            }
         }
+        if (t0)
+            for (a = 0; a < SS; ++a) o[a] += b0 * t0[a];
+    }
 }
 
 /* out (NY) = A_eq (ex, w) */
 static void aeq_mul(const lmpc_real *restrict ex, const lmpc_real *restrict wv, lmpc_real *restrict out)
 {
-    int i, l, a;
+    int i, a, q;
     aw_mul(wv, out);
     for (i = 0; i < NN; ++i) {
         lmpc_real acc0 = LR(0.0);
-        for (l = 0; l < NN; ++l) {
-            const lmpc_real ail = lmpc_A[i * NN + l];
-            if (ail != LR(0.0))
-                for (a = 0; a < SS; ++a) out[i * SS + a] += ail * ex[l * SS + a];
+        for (q = lmpc_Ar_ptr[i]; q < lmpc_Ar_ptr[i + 1]; ++q) {
+            const lmpc_real ail = lmpc_Ar_val[q];
+            const lmpc_real *restrict el = ex + lmpc_Ar_col[q] * SS;
+            for (a = 0; a < SS; ++a) out[i * SS + a] += ail * el[a];
         }
         {   /* - (M^T ex_i), M = -lambda I - 2 lambda (strictly lower ones), eq. (4): a suffix sum */
             lmpc_real suffix = LR(0.0);
@@ -181,15 +298,17 @@ static void aeq_mul(const lmpc_real *restrict ex, const lmpc_real *restrict wv, 
 /* out (NX) = [A_x; E0]^T y (y of NY) */
 static void axT_mul(const lmpc_real *restrict yv, lmpc_real *restrict out)
 {
-    int i, l, a, b_;
-    (void)a;
-    for (l = 0; l < NX; ++l) out[l] = LR(0.0);
-    for (i = 0; i < NN; ++i)
-        for (l = 0; l < NN; ++l) {
-            const lmpc_real ail = lmpc_A[i * NN + l];
-            if (ail != LR(0.0))
-                for (a = 0; a < SS; ++a) out[l * SS + a] += ail * yv[i * SS + a];
+    int l, a, b_, q;
+    for (l = 0; l < NN; ++l) {
+        lmpc_real o[SS];
+        for (a = 0; a < SS; ++a) o[a] = LR(0.0);
+        for (q = lmpc_Ac_ptr[l]; q < lmpc_Ac_ptr[l + 1]; ++q) {
+            const lmpc_real ail = lmpc_Ac_val[q];
+            const lmpc_real *restrict yi = yv + lmpc_Ac_row[q] * SS;
+            for (a = 0; a < SS; ++a) o[a] += ail * yi[a];
         }
+        for (a = 0; a < SS; ++a) out[l * SS + a] = o[a];
+    }
     for (l = 0; l < NN; ++l) {
         const lmpc_real y0 = yv[NX + l];
         for (b_ = 0; b_ < SS; ++b_) out[l * SS + b_] += lmpc_tau0[b_] * y0;
@@ -208,13 +327,13 @@ static void axT_mul(const lmpc_real *restrict yv, lmpc_real *restrict out)
 /* the Cholesky factor of the working set, lower triangle packed by rows (only c <= r is used) */
 #define L_(r, c) Lc[((long)(r) * ((r) + 1)) / 2 + (c)]
 
-static void u_of_q(const lmpc_real *ev, int k, const lmpc_real *qv, lmpc_real *uv)
+static void u_of_q(const lmpc_real *restrict ev, int k, const lmpc_real *restrict qv, lmpc_real *restrict uv)
 {
     int i, a;
     for (i = 0; i < NW; ++i) uv[i] = -ev[i];
     for (a = 0; a < k; ++a) {
         const lmpc_real qa = qv[a];
-        const lmpc_real *row = lmpc_G + (long)W[a] * NW;
+        const lmpc_real *restrict row = lmpc_G + (long)W[a] * NW;
         for (i = 0; i < NW; ++i) uv[i] += row[i] * qa;
     }
 }
@@ -275,14 +394,15 @@ static int eqp(int k)
 }
 
 /* y = P q - c, eta_x' = -H_x^{-1} A_x^T y (c = L^{-1} b given) */
-static void recon(const lmpc_real *c, const lmpc_real *qv, lmpc_real *ex, lmpc_real *yv)
+static void recon(const lmpc_real *restrict c, const lmpc_real *restrict qv, lmpc_real *restrict ex,
+                  lmpc_real *restrict yv)
 {
     int i, r;
     for (i = 0; i < NY; ++i) yv[i] = -c[i];
     for (i = 0; i < NW; ++i) {
         const lmpc_real qi = qv[i];
         if (qi != LR(0.0)) {
-            const lmpc_real *col = lmpc_PT + (long)i * NY;
+            const lmpc_real *restrict col = lmpc_PT + (long)i * NY;
             for (r = 0; r < NY; ++r) yv[r] += col[r] * qi;
         }
     }
@@ -300,9 +420,7 @@ static void check(lmpc_real *res, lmpc_real *gap, lmpc_real *f)
 {
     int i;
     lmpc_real rs = LR(0.0), gp = LR(0.0), ff = LR(0.0);
-    for (i = 0; i < NX; ++i) z[i] = eta_x[i];
-    for (i = 0; i < NW; ++i) z[NX + i] = w[i];
-    aeq_mul(z, z + NX, gbuf);
+    aeq_mul(eta_x, w, gbuf);
     for (i = 0; i < NY; ++i) {
         gbuf[i] -= b[i];
         rs = rmax(rs, RFABS(gbuf[i]));
@@ -331,11 +449,11 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
 {
     int i, a, kk, k = 0, kf = 0, it = 0, n_as = 0, code = C_MAXIT, finite = 1, done = 0, exact = 0;
     lmpc_real bmax = LR(0.0), bnorm, tol_g, tol_w, res, gap, f;
-    for (i = 0; i < NX; ++i) b[i] = st_bdyn[i];
-    for (i = 0; i < NN; ++i) b[NX + i] = st_b0[i];
     for (i = 0; i < NY; ++i) {
-        if (!isfinite(b[i])) finite = 0;
-        else if (RFABS(b[i]) > bmax) bmax = RFABS(b[i]);
+        const lmpc_real bi = i < NX ? st_bdyn[i] : st_b0[i - NX];
+        b[i] = bi;
+        if (!isfinite(bi)) finite = 0;
+        else if (RFABS(bi) > bmax) bmax = RFABS(bi);
     }
     for (i = 0; i < NW; ++i)
         if (!(isfinite(st_lb[i]) && isfinite(st_ub[i]))) finite = 0;
@@ -346,18 +464,17 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
     /* c = L^{-1} b = (L^{-1}_{:,x} b_dyn: prepared) + L^{-1}_{:,0} b_0 */
     (void)step;
     for (i = 0; i < NY; ++i) cL[i] = s_cdyn[i];
-    mvT_acc(lmpc_Linv + (long)NX * NY, NN, NY, st_b0, cL);
+    bsp_acc(lmpc_linv0, 1, st_b0, cL);
     awT_mul(cL, e);                       /* e = A_w^T c */
-    for (i = 0; i < NW; ++i) { inW[i] = 0; side[i] = LR(0.0); val[i] = LR(0.0); q[i] = LR(0.0); }
-    if (use_warm) {
-        for (i = 0; i < NW; ++i) u[i] = s_uwarm[i];   /* u = A_w^T y_warm (prepared) */
-        for (i = 0; i < NW; ++i) {
-            const lmpc_real whi = -u[i] / lmpc_hw[i];
+    for (i = 0; i < NW; ++i) {
+        inW[i] = 0; side[i] = LR(0.0); val[i] = LR(0.0); q[i] = LR(0.0);
+        if (use_warm) {   /* the warm working set: the bounds that u = A_w^T y_warm (prepared) violates */
+            const lmpc_real whi = -s_uwarm[i] * lmpc_hwi[i];
             if (whi >= st_ub[i]) { W[k++] = i; side[i] = LR(1.0); val[i] = st_ub[i]; }
             else if (whi <= st_lb[i]) { W[k++] = i; side[i] = LR(-1.0); val[i] = st_lb[i]; }
         }
+        u[i] = -e[i];
     }
-    for (i = 0; i < NW; ++i) u[i] = -e[i];
     /* ---- warm working set: release wrong-sign multipliers ---- */
     while (k > 0 && it < LMPC_MAX_ITER) {
         ++it;
@@ -382,12 +499,12 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
         lmpc_real vmax = tol_w, whj, target;
         for (i = 0; i < NW; ++i)
             if (!inW[i]) {
-                const lmpc_real whi = -u[i] / lmpc_hw[i];
-                const lmpc_real v = rmax(whi - st_ub[i], st_lb[i] - whi) / (st_ub[i] - st_lb[i]);
+                const lmpc_real whi = -u[i] * lmpc_hwi[i];
+                const lmpc_real v = rmax(whi - st_ub[i], st_lb[i] - whi) * lmpc_rngi[i];
                 if (v > vmax) { vmax = v; j = i; }
             }
         if (j < 0) { code = C_OPTIMAL; break; }
-        whj = -u[j] / lmpc_hw[j];
+        whj = -u[j] * lmpc_hwi[j];
         target = (whj > st_ub[j]) ? st_ub[j] : st_lb[j];
         side[j] = (whj > st_ub[j]) ? LR(1.0) : LR(-1.0);
         val[j] = whj;
@@ -487,7 +604,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
     }
     for (i = 0; i < NW; ++i) q[i] = LR(0.0);
     for (a = 0; a < k; ++a) q[W[a]] = qW[a];
-    for (i = 0; i < NW; ++i) { wh[i] = -u[i] / lmpc_hw[i]; w[i] = clip(wh[i], st_lb[i], st_ub[i]); }
+    for (i = 0; i < NW; ++i) { wh[i] = -u[i] * lmpc_hwi[i]; w[i] = clip(wh[i], st_lb[i], st_ub[i]); }
     if (code == C_OPTIMAL) {
         lmpc_real gmax = LR(0.0);
         for (a = 0; a < k; ++a) { const int ia = W[a]; w[ia] = clip(val[ia], st_lb[ia], st_ub[ia]); }
@@ -509,7 +626,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
             for (i = 0; i < NW; ++i) {
                 qb[i] = q[i] + beta * (q[i] - q_prev[i]);
                 ubar[i] = u[i] + beta * (u[i] - u_prev[i]);
-                wh[i] = -ubar[i] / lmpc_hw[i];
+                wh[i] = -ubar[i] * lmpc_hwi[i];
                 w[i] = clip(wh[i], st_lb[i], st_ub[i]);
                 qn[i] = w[i] - wh[i];
                 rbuf[i] = qn[i] - qb[i];
@@ -532,12 +649,12 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
         if (!done) {
             int fin = 1;
             for (i = 0; i < NW; ++i) {
-                wh[i] = -u[i] / lmpc_hw[i];
+                wh[i] = -u[i] * lmpc_hwi[i];
                 w[i] = clip(wh[i], st_lb[i], st_ub[i]);
                 if (!isfinite(w[i])) fin = 0;
             }
             if (!fin)
-                for (i = 0; i < NW; ++i) { q[i] = LR(0.0); u[i] = -e[i]; w[i] = clip(e[i] / lmpc_hw[i], st_lb[i], st_ub[i]); }
+                for (i = 0; i < NW; ++i) { q[i] = LR(0.0); u[i] = -e[i]; w[i] = clip(e[i] * lmpc_hwi[i], st_lb[i], st_ub[i]); }
         }
     }
     /* ---- outputs: eta_x', y, the honest residual ---- */
@@ -547,7 +664,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
         int rep;
         for (rep = 0; rep < 2; ++rep) {
             for (i = 0; i < NY; ++i) bneg[i] = -gbuf[i];
-            mvT(lmpc_Linv, NY, NY, bneg, c2);
+            linv_mul(bneg, c2);
             awT_mul(c2, e2);
             for (a = 0; a < k; ++a) r0[a] = -e2[W[a]];
             cho_solve(k, r0, qW);
@@ -555,7 +672,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
             for (i = 0; i < NW; ++i) q2[i] = LR(0.0);
             for (a = 0; a < k; ++a) q2[W[a]] = qW[a];
             for (i = 0; i < NW; ++i)
-                if (!inW[i]) w[i] = clip(w[i] - un_ref[i] / lmpc_hw[i], st_lb[i], st_ub[i]);
+                if (!inW[i]) w[i] = clip(w[i] - un_ref[i] * lmpc_hwi[i], st_lb[i], st_ub[i]);
             recon(c2, q2, dx, dy);
             for (i = 0; i < NX; ++i) eta_x[i] += dx[i];
             for (i = 0; i < NY; ++i) y[i] += dy[i];
@@ -620,7 +737,7 @@ static void reference(int k)
 static void stage(int k)
 {
 #if LMPC_COMPACT
-    int jj, d, p, a, l, r;
+    int jj, d, p, r;
     const lmpc_real *Sd, *Phi, *rj, *eu;
     interval_of(k, &jj, &d);
     Sd = lmpc_shift + (long)d * SS * SP;
@@ -630,21 +747,16 @@ static void stage(int k)
     reference(k);
     for (p = 0; p < NX; ++p) st_bdyn[p] = LR(0.0);
     for (p = 0; p < NN; ++p)          /* Sd, Phi stored transposed: (s_p, s), (s_p, s_c) */
-        for (l = 0; l < SP; ++l) {
-            const lmpc_real rl = rj[p * SP + l];
-            for (a = 0; a < SS; ++a) st_bdyn[p * SS + a] += rl * Sd[l * SS + a];
-        }
+        acc_ss(st_bdyn + p * SS, Sd, SP, rj + p * SP);
     for (p = 0; p < NW; ++p) st_ur0w[p] = LR(0.0);
-    for (p = 0; p < MM; ++p)
-        for (l = 0; l < SP; ++l) {
-            const lmpc_real el = eu[p * SP + l];
-            for (r = 0; r < LMPC_SC; ++r) st_ur0w[p * LMPC_SC + r] += el * Phi[l * LMPC_SC + r];
+    for (p = 0; p < MM; ++p) {
+        const lmpc_real *restrict acc = st_ur0w + p * SS;
+        acc_ss(st_ur0w + p * SS, Phi, SP, eu + p * SP);   /* s_c = s: T_c is square */
+        for (r = 0; r < SS; ++r) {
+            st_lb[p * SS + r] = lmpc_u_min[p] - acc[r];   /* u_min - F eta_u,ref <= w' */
+            st_ub[p * SS + r] = lmpc_u_max[p] - acc[r];
         }
-    for (p = 0; p < MM; ++p)
-        for (r = 0; r < LMPC_SC; ++r) {
-            st_lb[p * LMPC_SC + r] = lmpc_u_min[p] - st_ur0w[p * LMPC_SC + r];   /* u_min - F eta_u,ref <= w' */
-            st_ub[p * LMPC_SC + r] = lmpc_u_max[p] - st_ur0w[p * LMPC_SC + r];
-        }
+    }
 #else
     int i;
     reference(k);
@@ -667,9 +779,10 @@ int lmpc_prepare(int k)
     stage(k);
 #if LMPC_COMPACT
     {   /* b_dyn = (I_n kron S_d) r_j: L^{-1}_{:,x} b_dyn = (L^{-1}_{:,x} (I_n kron S_d)) r_j */
-        int jj, d;
+        int jj, d, i;
         interval_of(k, &jj, &d);
-        mvT(lmpc_lam_d + (long)d * NN * LMPC_SP * NY, NN * LMPC_SP, NY, lmpc_r + (long)jj * NN * LMPC_SP, s_cdyn);
+        for (i = 0; i < NY; ++i) s_cdyn[i] = LR(0.0);
+        bsp_acc(lmpc_lam_d + (long)d * LMPC_NBLK * LMPC_SP * (SS + 1), LMPC_SP, lmpc_r + (long)jj * NN * LMPC_SP, s_cdyn);
     }
 #else
     {   /* the table: L^{-1}_{:,x} b_dyn of every step */

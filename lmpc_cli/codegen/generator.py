@@ -137,6 +137,54 @@ class _Writer:
         return "".join(self.parts)
 
 
+#: a block of L^{-1} (state i's rows against state l's) whose entries are all at most this
+#: times max |L^{-1}| is stored as zero: an exact zero of the structure, up to rounding (the
+#: Flying Platform's axes decouple in the dual metric: those blocks are at most 4e-17 relative,
+#: the smallest other block 8e-4); dropping it changes the products by less than their rounding
+BLOCK_TINY = 1e-12
+
+
+def linv_components(Linv: np.ndarray, n: int, s: int) -> list[np.ndarray]:
+    """The states grouped by the block structure of ``L^{-1}`` (symmetric, ``n s + n`` square;
+    state i owns the rows ``i s .. i s + s - 1``, its coefficients, and ``n s + i``, its initial
+    condition): the connected components of the graph with an edge (i, l) where a block of
+    L^{-1} between i's rows and l's is above :data:`BLOCK_TINY`. Every block between two
+    components is below it (stored as zero); within a component the blocks are stored dense.
+    A list of arrays of states (increasing), ordered by their first state."""
+    own = np.r_[np.repeat(np.arange(n), s), np.arange(n)]
+    big = np.abs(Linv).max()
+    mag = np.zeros((n, n))
+    np.maximum.at(mag, (own[:, None].repeat(own.size, 1), own[None, :].repeat(own.size, 0)), np.abs(Linv))
+    nz = (mag > BLOCK_TINY * big) | np.eye(n, dtype=bool)
+    label = -np.ones(n, dtype=int)
+    for i in range(n):
+        if label[i] < 0:
+            stack, label[i] = [i], i
+            while stack:
+                a = stack.pop()
+                for b in np.flatnonzero(nz[a] | nz[:, a]):
+                    if label[b] < 0:
+                        label[b] = i
+                        stack.append(b)
+    return [np.flatnonzero(label == r) for r in sorted(set(label.tolist()))]
+
+
+def linv_blocks(M: np.ndarray, n: int, s: int, R: int, comps) -> np.ndarray:
+    """``M`` (``n s + n`` rows: L^{-1} times a matrix of R columns per state, n R columns) by the
+    components of :func:`linv_components`, in the order ``bsp_acc`` reads it: for each component
+    (c states), for each of its states t: the (c R) x s block of t's coefficient rows (row k R + l:
+    M's column p_k R + l, p_k the component's k-th state); then for each of its states t the
+    row n s + t (its initial condition) on the same c R columns."""
+    nx = n * s
+    out = []
+    for st in comps:
+        cols = np.concatenate([np.arange(p * R, (p + 1) * R) for p in st])
+        for t in st:
+            out.append(M[t * s:(t + 1) * s, cols].T.ravel())
+        out.append(M[np.ix_(nx + st, cols)].ravel())
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 def _header(d: dict, real: str, itype: str, externs: list[str]) -> str:
     defs = "\n".join(f"#define LMPC_{k} {v}" for k, v in d.items())
     ext = "\n".join(externs)
@@ -234,13 +282,20 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
             raise ConfigError("codegen: the plan's steps do not fall on a regular grid of each interval")
         shifts.append(basis.shift(s, plan.lam, float(keys[0]))[:, :sp])
     real_bytes = 4 if precision == "float" else 8
-    compact_n = NI * (2 * n * sp + m * sp + n) + steps * (s + 1 + qp.s_c + n * ny) * sp
+    # the state-block pattern of L^{-1}: its products skip the zero blocks (docs/codegen.md)
+    comps = linv_components(sv.Linv, n, s)
+    nblk = int(sum(len(c) ** 2 for c in comps))
+    compact_n = NI * (2 * n * sp + m * sp + n) + steps * (s + 1 + qp.s_c + nblk * (s + 1)) * sp
     full_n = K * (nx + n + nw + m + ny)
     form = tables if tables != "auto" else ("compact" if compact_n <= full_n else "full")
     hx_diag = bool(sv._hx_is_diag)
     wr = _Writer(precision)
     # --- the solver's constant matrices
-    wr.array("lmpc_Linv", sv.Linv)
+    wr.array("lmpc_cmp_ptr", np.r_[0, np.cumsum([len(c) for c in comps])], "int32_t")
+    wr.array("lmpc_cmp_st", np.concatenate(comps), "int32_t")
+    # L^{-1} by its nonzero state blocks: the columns of the x rows (s per state) and of the E0 rows
+    wr.array("lmpc_linvx", linv_blocks(sv.Linv[:, :nx], n, s, s, comps))
+    wr.array("lmpc_linv0", linv_blocks(sv.Linv[:, nx:], n, s, 1, comps))
     wr.array("lmpc_G", sv.G)
     wr.array("lmpc_PT", np.ascontiguousarray(sv.P.T))
     # the factors of A_eq (A_x = A kron I_s - I_n kron M^T, A_w = B kron T_c^{-1}, E0 = I_n kron tau(0)^T)
@@ -254,6 +309,29 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
     wr.array("lmpc_TciT", Tci.T)
     wr.csr("lmpc_U0FT", sv._U0FT)
     wr.array("lmpc_hw", sv.hw)
+    wr.array("lmpc_hwi", 1.0 / sv.hw)
+    # 1 / (u_max - u_min) of each input (the scale of a bound's violation, per constraint instant)
+    wr.array("lmpc_rngi", np.repeat(1.0 / (qp.u_max - qp.u_min), qp.s_c))
+    # the nonzeros of B (A_w = B kron T_c^{-1}): by input (column), and by state (row)
+    Bm = np.asarray(qp.model.B, dtype=float)
+    bi, bl = np.nonzero(Bm.T)
+    wr.array("lmpc_Bc_ptr", np.r_[0, np.cumsum(np.count_nonzero(Bm, axis=0))], "int32_t")
+    wr.array("lmpc_Bc_row", bl, "int32_t")
+    wr.array("lmpc_Bc_val", Bm[bl, bi])
+    bl2, bi2 = np.nonzero(Bm)
+    wr.array("lmpc_Br_ptr", np.r_[0, np.cumsum(np.count_nonzero(Bm, axis=1))], "int32_t")
+    wr.array("lmpc_Br_col", bi2, "int32_t")
+    wr.array("lmpc_Br_val", Bm[bl2, bi2])
+    # the nonzeros of A (A_x = A kron I_s - I_n kron M^T), by row and by column
+    Am = np.asarray(qp.model.A, dtype=float)
+    ai, al = np.nonzero(Am)
+    wr.array("lmpc_Ar_ptr", np.r_[0, np.cumsum(np.count_nonzero(Am, axis=1))], "int32_t")
+    wr.array("lmpc_Ar_col", al, "int32_t")
+    wr.array("lmpc_Ar_val", Am[ai, al])
+    al2, ai2 = np.nonzero(Am.T)
+    wr.array("lmpc_Ac_ptr", np.r_[0, np.cumsum(np.count_nonzero(Am, axis=0))], "int32_t")
+    wr.array("lmpc_Ac_row", ai2, "int32_t")
+    wr.array("lmpc_Ac_val", Am[ai2, al2])
     if hx_diag:
         wr.array("lmpc_hx", sv._hx_diag)
         wr.array("lmpc_hxi", 1.0 / sv._hx_diag)
@@ -263,8 +341,12 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
         wr.array("lmpc_Hxi", 0.5 * (Hxi + Hxi.T))
     wr.array("lmpc_u_min", qp.u_min)
     wr.array("lmpc_u_max", qp.u_max)
-    externs = ["extern const lmpc_real lmpc_Linv[], lmpc_G[], lmpc_PT[], lmpc_hw[], lmpc_u_min[], lmpc_u_max[];",
-               "extern const lmpc_real lmpc_A[], lmpc_B[], lmpc_tau0[], lmpc_Tci[], lmpc_TciT[];",
+    externs = ["extern const lmpc_real lmpc_linvx[], lmpc_linv0[], lmpc_G[], lmpc_PT[], lmpc_hw[], lmpc_hwi[], "
+               "lmpc_rngi[], lmpc_u_min[], lmpc_u_max[];",
+               "extern const int32_t lmpc_cmp_ptr[], lmpc_cmp_st[], lmpc_Bc_ptr[], lmpc_Bc_row[], lmpc_Br_ptr[], "
+               "lmpc_Br_col[], lmpc_Ar_ptr[], lmpc_Ar_col[], lmpc_Ac_ptr[], lmpc_Ac_row[];",
+               "extern const lmpc_real lmpc_A[], lmpc_B[], lmpc_Bc_val[], lmpc_Br_val[], lmpc_Ar_val[], lmpc_Ac_val[], "
+               "lmpc_tau0[], lmpc_Tci[], lmpc_TciT[];",
                "extern const lmpc_csr lmpc_U0FT;",
                "extern const lmpc_real lmpc_hx[], lmpc_hxi[];" if hx_diag else
                "extern const lmpc_real lmpc_Hx[], lmpc_Hxi[];"]
@@ -284,8 +366,10 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
         wr.array("lmpc_shift", np.stack([S.T for S in shifts]))
         wr.array("lmpc_tau_d", np.stack([t0 @ S for S in shifts]))
         wr.array("lmpc_phi_d", np.stack([(qp.T_c @ S).T for S in shifts]))
-        # L^{-1} restricted to the b_dyn of offset d: (L^{-1}_{:,x} (I_n kron S_d))^T, (n s_p, n s + n)
-        wr.array("lmpc_lam_d", np.stack([(sv.Linv[:, :nx] @ np.kron(np.eye(n), S)).T for S in shifts]))
+        # L^{-1} restricted to the b_dyn of offset d: L^{-1}_{:,x} (I_n kron S_d) (n s + n, n s_p),
+        # by the nonzero state blocks of L^{-1} (I_n kron S_d keeps the pattern)
+        wr.array("lmpc_lam_d", np.stack([linv_blocks(sv.Linv[:, :nx] @ np.kron(np.eye(n), S), n, s, sp, comps)
+                                  for S in shifts]))
         externs.append("extern const lmpc_real lmpc_eta_x[], lmpc_eta_u[], lmpc_x_b[], lmpc_r[], lmpc_shift[], "
                        "lmpc_tau_d[], lmpc_phi_d[], lmpc_lam_d[];")
     else:
@@ -300,7 +384,7 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
              "NY": "(LMPC_NX + LMPC_N)", "NW": "(LMPC_M * LMPC_SC)", "K": K, "NI": NI, "STEPS": steps,
              "MAX_ITER": sv.max_iter, "MAX_AS": sv.max_as, "TOL": wr._num(sv.tol),
              "PIVOT_TOL": wr._num(1e-10), "RESTART": int(sv.restart), "HX_DIAG": int(hx_diag),
-             "COMPACT": int(form == "compact"), "USE_FLOAT": int(precision == "float"),
+             "COMPACT": int(form == "compact"), "NBLK": nblk, "NCMP": len(comps), "USE_FLOAT": int(precision == "float"),
              "TS": wr._num(plan.Ts), "LAMBDA": wr._num(plan.lam), "FINGERPRINT": f'"{fp}"'}
     itype = "uint16_t" if max(ny, nx + nw, nw) < 65536 else "int32_t"
     header = _header(sizes, "float" if precision == "float" else "double", itype, externs)
