@@ -149,6 +149,30 @@ static inline void acc_ss(lmpc_real *restrict o, const lmpc_real *restrict A, co
     }
 }
 
+/* the same for two vectors against one matrix: o[.] += sum_r A[r SS + .] x[r], p[.] += sum_r A[r SS + .] y[r]
+ * (the rows of A loaded once for both) */
+static inline void acc_ss2(lmpc_real *restrict o, lmpc_real *restrict p, const lmpc_real *restrict A, const int rows,
+                           const lmpc_real *restrict x, const lmpc_real *restrict y)
+{
+    int r = 0, a;
+    const lmpc_real *restrict a0 = A;
+    for (; r + 3 < rows; r += 4, a0 += 4 * SS) {
+        const lmpc_real x0 = x[r], x1 = x[r + 1], x2 = x[r + 2], x3 = x[r + 3];
+        const lmpc_real y0 = y[r], y1 = y[r + 1], y2 = y[r + 2], y3 = y[r + 3];
+        const lmpc_real *restrict a1 = a0 + SS;
+        const lmpc_real *restrict a2 = a1 + SS;
+        const lmpc_real *restrict a3 = a2 + SS;
+        for (a = 0; a < SS; ++a) {
+            o[a] = o[a] + a0[a] * x0 + a1[a] * x1 + a2[a] * x2 + a3[a] * x3;
+            p[a] = p[a] + a0[a] * y0 + a1[a] * y1 + a2[a] * y2 + a3[a] * y3;
+        }
+    }
+    for (; r < rows; ++r, a0 += SS) {
+        const lmpc_real x0 = x[r], y0 = y[r];
+        for (a = 0; a < SS; ++a) { o[a] += a0[a] * x0; p[a] += a0[a] * y0; }
+    }
+}
+
 /* 1 if the n entries of v are all zero */
 static int all_zero(const lmpc_real *v, int n)
 {
@@ -213,8 +237,7 @@ static void awT_mul(const lmpc_real *restrict x, lmpc_real *restrict out)
 {
     int i, q, a;
     for (i = 0; i < MM; ++i) {
-        lmpc_real t[SS];
-        lmpc_real *restrict o = out + i * SS;
+        lmpc_real *restrict t = tm_ + i * SS;
         const int q1 = lmpc_Bc_ptr[i + 1];
         for (a = 0; a < SS; ++a) t[a] = LR(0.0);
         for (q = lmpc_Bc_ptr[i]; q + 1 < q1; q += 2) {   /* t = sum_l B_li x_l, two nonzeros per pass */
@@ -228,24 +251,30 @@ static void awT_mul(const lmpc_real *restrict x, lmpc_real *restrict out)
             const lmpc_real *restrict x0 = x + lmpc_Bc_row[q] * SS;
             for (a = 0; a < SS; ++a) t[a] += b0 * x0[a];
         }
-        for (a = 0; a < SS; ++a) o[a] = LR(0.0);
-        acc_ss(o, lmpc_Tci, SS, t);   /* out_i = T_c^{-T} t */
     }
+    for (i = 0; i < NW; ++i) out[i] = LR(0.0);
+    for (i = 0; i + 1 < MM; i += 2)   /* out_i = T_c^{-T} t_i, two inputs per pass */
+        acc_ss2(out + i * SS, out + (i + 1) * SS, lmpc_Tci, SS, tm_ + i * SS, tm_ + (i + 1) * SS);
+    if (i < MM) acc_ss(out + i * SS, lmpc_Tci, SS, tm_ + i * SS);
 }
 
 /* out (NX) = the x-rows of A_w v (v of NW; the last n rows of A_w are zero): out_l = sum_i B_li T_c^{-1} v_i;
  * an input whose SS entries of v are zero adds nothing (skipped) */
 static void aw_mul(const lmpc_real *restrict v, lmpc_real *restrict out)
 {
-    int i, l, a, q;
+    int i, l, a, q, nnz = 0, nzi[MM];
     for (i = 0; i < MM; ++i) {
-        const lmpc_real *restrict vi = v + i * SS;
-        lmpc_real *restrict t = tm_ + i * SS;
-        tnz_[i] = (unsigned char)!all_zero(vi, SS);
-        if (!tnz_[i]) continue;
-        for (a = 0; a < SS; ++a) t[a] = LR(0.0);
-        acc_ss(t, lmpc_TciT, SS, vi);   /* tm_i = T_c^{-1} v_i */
+        tnz_[i] = (unsigned char)!all_zero(v + i * SS, SS);
+        if (tnz_[i]) {
+            nzi[nnz++] = i;
+            for (a = 0; a < SS; ++a) tm_[i * SS + a] = LR(0.0);
+        }
     }
+    for (q = 0; q + 1 < nnz; q += 2) {   /* tm_i = T_c^{-1} v_i, two inputs per pass */
+        const int i0 = nzi[q], i1 = nzi[q + 1];
+        acc_ss2(tm_ + i0 * SS, tm_ + i1 * SS, lmpc_TciT, SS, v + i0 * SS, v + i1 * SS);
+    }
+    if (q < nnz) acc_ss(tm_ + nzi[q] * SS, lmpc_TciT, SS, v + nzi[q] * SS);
     for (l = 0; l < NN; ++l) {
         lmpc_real *restrict o = out + l * SS;
         const lmpc_real *restrict t0 = 0;
