@@ -13,15 +13,22 @@ records the state estimates, then times, on exactly those states and steps in th
 
 Each is repeated ``--repeat`` times over the flight; median and p99 of all steps. With
 ``--canary`` a 100 Hz canary thread (lmpc_cli.realtime.canary) runs beside and its lateness
-is printed (the share of its wake-ups more than a period late), to tell how loaded the machine was. Usage::
+is printed (the share of its wake-ups more than a period late), to tell how loaded the machine
+was; the load averages (``os.getloadavg``, as ``uptime`` prints them) are printed before and after.
 
-    .venv/bin/python benchmarks/codegen_speed.py configs/circle.yaml [--repeat 5] [--canary]
+Two tunings, in one run (``--tuning both``, the default): the config's controller section as it
+is, and the paper's law (Section VI-C: ``controller.s: 5``, ``controller.t_constraints:
+gauss-laguerre``, the override ``lmpc bench --s 5 --t-constraints gauss-laguerre`` applies),
+written as a config variant. ``--tuning config`` or ``--tuning paper`` runs one. Usage::
+
+    .venv/bin/python benchmarks/codegen_speed.py configs/circle.yaml [--repeat 5] [--canary] [--tuning both]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import shutil
 import subprocess
 import sys
@@ -38,8 +45,11 @@ from lmpc_cli.fly import fly
 from lmpc_cli.generate import generate
 from lmpc_cli.realtime import canary
 
-#: seconds of the canary (it covers the timed loops on a loaded machine)
+#: seconds of the canary (it covers the timed loops of one tuning on a loaded machine)
 CANARY_S = 20.0
+
+#: the paper's online law (Section VI-C), as ``lmpc bench --s 5 --t-constraints gauss-laguerre``
+PAPER = {"s": 5, "t_constraints": "gauss-laguerre"}
 
 HARNESS = r"""
 #include <stdio.h>
@@ -121,24 +131,19 @@ def footprint(lib_dir: Path, rep: dict) -> None:
               f"{su['functions'].get('lmpc_step')} B, deepest chain {su['deepest_chain_bytes']} B")
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("config", nargs="?", default="configs/circle.yaml")
-    ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--canary", action="store_true", help="run a 100 Hz canary beside (lateness figures)")
-    ap.add_argument("--scale", type=float, default=None, help="simulation.disturbance_scale override")
-    ap.add_argument("--precision", choices=("double", "float"), default="double")
-    ap.add_argument("--tables", choices=("auto", "compact", "full"), default="auto")
-    a = ap.parse_args(argv)
-    if a.scale is not None:
-        variant = Path(tempfile.mkdtemp(prefix="lmpc-speed-")) / "config.yaml"
-        write_config_variant(a.config, variant, simulation={"disturbance_scale": a.scale})
-        a.config = str(variant)
-    cfg = load_config(a.config)
+def load() -> str:
+    return "load average " + ", ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def run_tuning(config: str, label: str, a) -> None:
+    """Generate, fly, build and time one tuning; print its figures."""
+    cfg = load_config(config)
     plan = generate(cfg)
     tr = codegen.make_tracker(plan, cfg)
     fl = fly(plan, "bench", cfg, FlyOptions(plant="sim", controller="pmpc", seed=1, trial=1), controller=tr)
     ks, X = np.arange(fl.t.size), fl.x
+    c = cfg.controller
+    print(f"== {label}: controller.s = {c.s}, t_constraints = {c.t_constraints} ({config})")
     with tempfile.TemporaryDirectory() as tmp:
         rep = codegen.generate(plan, cfg, tmp, tracker=tr, precision=a.precision, tables=a.tables)
         footprint(Path(tmp), rep)
@@ -150,7 +155,7 @@ def main(argv=None) -> int:
             tp, itp = py_times(tr, ks, X, a.repeat)
     q = lambda v: (1e6 * np.median(v), 1e6 * np.percentile(v, 99))  # noqa: E731
     best = lambda v: 1e6 * np.median(v.reshape(a.repeat, -1).min(axis=0))  # noqa: E731
-    print(f"{a.config}: {fl.t.size} steps x {a.repeat}, n={plan.model.n} m={plan.model.m} s={tr.s} "
+    print(f"{fl.t.size} steps x {a.repeat}, n={plan.model.n} m={plan.model.m} s={tr.s} "
           f"({rep['tables']} tables, {rep['const_bytes_total']} B const)")
     for name, t, it in (("C step (-O2)", tc, itc), ("C feedback after prepare", tf, itc),
                         ("C step (-O2 -march=native)", tn, itc),
@@ -161,6 +166,33 @@ def main(argv=None) -> int:
     if a.canary:
         print(f"canary 100 Hz beside ({CANARY_S:g} s): {100 * can.get('late', 1.0):.1f}% of its wake-ups more "
               "than a period late (the host's share of deadline misses)")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("config", nargs="?", default="configs/circle.yaml")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--canary", action="store_true", help="run a 100 Hz canary beside (lateness figures)")
+    ap.add_argument("--scale", type=float, default=None, help="simulation.disturbance_scale override")
+    ap.add_argument("--precision", choices=("double", "float"), default="double")
+    ap.add_argument("--tables", choices=("auto", "compact", "full"), default="auto")
+    ap.add_argument("--tuning", choices=("both", "config", "paper"), default="both",
+                    help="the config's controller section, the paper's law (s 5, gauss-laguerre), or both")
+    a = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="lmpc-speed-"))
+    base = a.config
+    if a.scale is not None:
+        base = str(write_config_variant(a.config, tmp / "config.yaml", simulation={"disturbance_scale": a.scale}))
+    runs = []
+    if a.tuning in ("both", "config"):
+        runs.append((base, "the config's tuning"))
+    if a.tuning in ("both", "paper"):
+        runs.append((str(write_config_variant(base, tmp / "paper.yaml", controller=PAPER)), "the paper's tuning"))
+    print(f"{a.config}{f' scale {a.scale:g}' if a.scale is not None else ''}: {load()}")
+    for config, label in runs:
+        run_tuning(config, label, a)
+        print(load())
+    shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
 

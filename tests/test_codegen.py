@@ -140,6 +140,28 @@ def test_auto_tables_take_the_smaller(fp, tmp_path):
     assert rep["tables"] == ("compact" if pb["compact"] <= pb["full"] else "full")
 
 
+@pytest.mark.parametrize("name,expected", [("fp", 4), ("user", 3)])
+def test_linv_components_drop_only_zero_blocks(name, expected, request):
+    """The products with L^{-1} skip the blocks between components: those are zero up to rounding,
+    and the components partition the states (the Flying Platform's four decoupled axes, the user
+    model's three double integrators)."""
+    from lmpc_cli.codegen.generator import BLOCK_TINY, linv_components
+    case = request.getfixturevalue(name)
+    sv, qp = case.tracker.solver, case.tracker.qp
+    n, s = qp.n, qp.s
+    comps = linv_components(sv.Linv, n, s)
+    assert sorted(np.concatenate(comps).tolist()) == list(range(n))
+    assert len(comps) == expected
+    own = np.r_[np.repeat(np.arange(n), s), np.arange(n)]
+    label = np.empty(n, dtype=int)
+    for g, st in enumerate(comps):
+        label[st] = g
+    across = label[own][:, None] != label[own][None, :]
+    assert np.abs(sv.Linv[across]).max(initial=0.0) <= BLOCK_TINY * np.abs(sv.Linv).max()
+    meta = json.loads((case.dir / "lmpc_codegen.json").read_text())
+    assert meta["const_bytes"]["lmpc_linvx"] == 8 * sum(len(c) ** 2 for c in comps) * s * (s + 1)
+
+
 # ----------------------------------------------------------------------------- agreement
 
 

@@ -81,8 +81,9 @@ static lmpc_real clip(lmpc_real v, lmpc_real lo, lmpc_real hi)
 static void mvT_acc(const lmpc_real *restrict AT, int rows, int cols, const lmpc_real *restrict x,
                     lmpc_real *restrict out)
 {
-    int i = 0, j;
-    for (; i + 3 < rows; i += 4) {
+    const int rows4 = rows - rows % 4;   /* (two loops with explicit bounds: no false -Waggressive-loop-optimizations) */
+    int i, j;
+    for (i = 0; i < rows4; i += 4) {
         const lmpc_real x0 = x[i], x1 = x[i + 1], x2 = x[i + 2], x3 = x[i + 3];
         const lmpc_real *restrict a0 = AT + (long)i * cols;
         if (x0 == LR(0.0) && x1 == LR(0.0) && x2 == LR(0.0) && x3 == LR(0.0)) continue;
@@ -91,7 +92,7 @@ static void mvT_acc(const lmpc_real *restrict AT, int rows, int cols, const lmpc
         const lmpc_real *restrict a3 = a2 + cols;
         for (j = 0; j < cols; ++j) out[j] = out[j] + a0[j] * x0 + a1[j] * x1 + a2[j] * x2 + a3[j] * x3;
     }
-    for (; i < rows; ++i) {
+    for (i = rows4; i < rows; ++i) {
         const lmpc_real xi = x[i];
         if (xi != LR(0.0)) {
             const lmpc_real *restrict a = AT + (long)i * cols;
@@ -127,8 +128,9 @@ static void spmvT(const lmpc_csr *A, const lmpc_real *restrict x, lmpc_real *res
 static inline void acc_ss(lmpc_real *restrict o, const lmpc_real *restrict A, const int rows,
                           const lmpc_real *restrict x)
 {
-    int r = 0, a;
-    for (; r + 3 < rows; r += 4) {
+    const int rows4 = rows - rows % 4;
+    int r, a;
+    for (r = 0; r < rows4; r += 4) {
         const lmpc_real x0 = x[r], x1 = x[r + 1], x2 = x[r + 2], x3 = x[r + 3];
         const lmpc_real *restrict a0 = A + r * SS;
         const lmpc_real *restrict a1 = a0 + SS;
@@ -136,15 +138,15 @@ static inline void acc_ss(lmpc_real *restrict o, const lmpc_real *restrict A, co
         const lmpc_real *restrict a3 = a2 + SS;
         for (a = 0; a < SS; ++a) o[a] = o[a] + a0[a] * x0 + a1[a] * x1 + a2[a] * x2 + a3[a] * x3;
     }
-    for (; r + 1 < rows; r += 2) {
-        const lmpc_real x0 = x[r], x1 = x[r + 1];
-        const lmpc_real *restrict a0 = A + r * SS;
+    if (rows - rows4 >= 2) {   /* the last rows: two, then one */
+        const lmpc_real x0 = x[rows4], x1 = x[rows4 + 1];
+        const lmpc_real *restrict a0 = A + rows4 * SS;
         const lmpc_real *restrict a1 = a0 + SS;
         for (a = 0; a < SS; ++a) o[a] = o[a] + a0[a] * x0 + a1[a] * x1;
     }
-    for (; r < rows; ++r) {
-        const lmpc_real x0 = x[r];
-        const lmpc_real *restrict a0 = A + r * SS;
+    if (rows % 2) {
+        const lmpc_real x0 = x[rows - 1];
+        const lmpc_real *restrict a0 = A + (rows - 1) * SS;
         for (a = 0; a < SS; ++a) o[a] += a0[a] * x0;
     }
 }
@@ -154,9 +156,10 @@ static inline void acc_ss(lmpc_real *restrict o, const lmpc_real *restrict A, co
 static inline void acc_ss2(lmpc_real *restrict o, lmpc_real *restrict p, const lmpc_real *restrict A, const int rows,
                            const lmpc_real *restrict x, const lmpc_real *restrict y)
 {
-    int r = 0, a;
+    const int rows4 = rows - rows % 4;
+    int r, a;
     const lmpc_real *restrict a0 = A;
-    for (; r + 3 < rows; r += 4, a0 += 4 * SS) {
+    for (r = 0; r < rows4; r += 4, a0 += 4 * SS) {
         const lmpc_real x0 = x[r], x1 = x[r + 1], x2 = x[r + 2], x3 = x[r + 3];
         const lmpc_real y0 = y[r], y1 = y[r + 1], y2 = y[r + 2], y3 = y[r + 3];
         const lmpc_real *restrict a1 = a0 + SS;
@@ -167,7 +170,7 @@ static inline void acc_ss2(lmpc_real *restrict o, lmpc_real *restrict p, const l
             p[a] = p[a] + a0[a] * y0 + a1[a] * y1 + a2[a] * y2 + a3[a] * y3;
         }
     }
-    for (; r < rows; ++r, a0 += SS) {
+    for (r = rows4; r < rows; ++r, a0 += SS) {
         const lmpc_real x0 = x[r], y0 = y[r];
         for (a = 0; a < SS; ++a) { o[a] += a0[a] * x0; p[a] += a0[a] * y0; }
     }
