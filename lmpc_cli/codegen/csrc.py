@@ -306,25 +306,27 @@ static void aw_mul(const lmpc_real *restrict v, lmpc_real *restrict out)
 static void aeq_mul(const lmpc_real *restrict ex, const lmpc_real *restrict wv, lmpc_real *restrict out)
 {
     int i, a, q;
+    lmpc_real suffix[NN], acc0[NN];
     aw_mul(wv, out);
     for (i = 0; i < NN; ++i) {
-        lmpc_real acc0 = LR(0.0);
         for (q = lmpc_Ar_ptr[i]; q < lmpc_Ar_ptr[i + 1]; ++q) {
             const lmpc_real ail = lmpc_Ar_val[q];
             const lmpc_real *restrict el = ex + lmpc_Ar_col[q] * SS;
             for (a = 0; a < SS; ++a) out[i * SS + a] += ail * el[a];
         }
-        {   /* - (M^T ex_i), M = -lambda I - 2 lambda (strictly lower ones), eq. (4): a suffix sum */
-            lmpc_real suffix = LR(0.0);
-            for (a = SS - 1; a >= 0; --a) {
-                const lmpc_real ea = ex[i * SS + a];
-                out[i * SS + a] += LMPC_LAMBDA * ea + LR(2.0) * LMPC_LAMBDA * suffix;
-                suffix += ea;
-                acc0 += lmpc_tau0[a] * ea;
-            }
-        }
-        out[NX + i] = acc0;
+        suffix[i] = LR(0.0);
+        acc0[i] = LR(0.0);
     }
+    /* - (M^T ex_i), M = -lambda I - 2 lambda (strictly lower ones), eq. (4): a suffix sum; the states
+     * inner (their sums are independent: no chain of dependent additions) */
+    for (a = SS - 1; a >= 0; --a)
+        for (i = 0; i < NN; ++i) {
+            const lmpc_real ea = ex[i * SS + a];
+            out[i * SS + a] += LMPC_LAMBDA * ea + LR(2.0) * LMPC_LAMBDA * suffix[i];
+            suffix[i] += ea;
+            acc0[i] += lmpc_tau0[a] * ea;
+        }
+    for (i = 0; i < NN; ++i) out[NX + i] = acc0[i];
 }
 
 /* out (NX) = [A_x; E0]^T y (y of NY) */
@@ -341,17 +343,20 @@ static void axT_mul(const lmpc_real *restrict yv, lmpc_real *restrict out)
         }
         for (a = 0; a < SS; ++a) out[l * SS + a] = o[a];
     }
-    for (l = 0; l < NN; ++l) {
-        const lmpc_real y0 = yv[NX + l];
-        for (b_ = 0; b_ < SS; ++b_) out[l * SS + b_] += lmpc_tau0[b_] * y0;
-        {   /* - (M y_l), M of eq. (4): a prefix sum */
-            lmpc_real prefix = LR(0.0);
-            for (b_ = 0; b_ < SS; ++b_) {
-                const lmpc_real yb = yv[l * SS + b_];
-                out[l * SS + b_] += LMPC_LAMBDA * yb + LR(2.0) * LMPC_LAMBDA * prefix;
-                prefix += yb;
-            }
+    {
+        lmpc_real prefix[NN];
+        for (l = 0; l < NN; ++l) {
+            const lmpc_real y0 = yv[NX + l];
+            for (b_ = 0; b_ < SS; ++b_) out[l * SS + b_] += lmpc_tau0[b_] * y0;
+            prefix[l] = LR(0.0);
         }
+        /* - (M y_l), M of eq. (4): a prefix sum; the states inner (independent sums) */
+        for (b_ = 0; b_ < SS; ++b_)
+            for (l = 0; l < NN; ++l) {
+                const lmpc_real yb = yv[l * SS + b_];
+                out[l * SS + b_] += LMPC_LAMBDA * yb + LR(2.0) * LMPC_LAMBDA * prefix[l];
+                prefix[l] += yb;
+            }
     }
 }
 
