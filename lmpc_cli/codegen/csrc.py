@@ -47,21 +47,25 @@ static void interval_of(int k, int *jj, int *d);
 static void stage(int k);
 enum { C_OPTIMAL = 0, C_MAXIT = 1, C_DEPENDENT = 2, C_NONFINITE = 3, C_INFEASIBLE = 4 };
 
-/* the controller's state: the warm start (the dual y of the last solve) */
-static lmpc_real s_y[NY];
+/* the controller's state: the warm start (the dual y of the last solve: y below) */
 static int s_warm = 0;
 /* the prepared part of step s_prep (lmpc_prepare): the stage data st_*, L^{-1}_{:,x} b_dyn, A_w^T y_warm */
 static int s_prep = -1;
 static lmpc_real s_cdyn[NY], s_uwarm[NW];
+#define cL s_cdyn   /* c = L^{-1} b: the prepared L^{-1}_{:,x} b_dyn, then + L^{-1}_{:,0} b_0 in place */
 
 /* work arrays (static: no allocation, no large stack frames) */
-static lmpc_real b[NY], cL[NY], e[NW], u[NW], w[NW], wh[NW], q[NW];
+static lmpc_real e[NW], u[NW], w[NW], wh[NW], q[NW];
 static int W[NW];
 static unsigned char inW[NW];
 static lmpc_real side[NW], val[NW], Lc[NW * (NW + 1) / 2], r0[NW], q0[NW], q1[NW], qW[NW];
 static lmpc_real gbuf[NY], rbuf[NW], un_ref[NW], q_prev[NW], u_prev[NW], qb[NW], ubar[NW], qn[NW], un[NW];
 static lmpc_real eta_x[NX], y[NY], bneg[NY], c2[NY], e2[NW], q2[NW], dx[NX], dy[NY], tx[NX];
-static lmpc_real st_bdyn[NX], st_b0[NN], st_lb[NW], st_ub[NW], st_ur0[MM];
+/* the stage data: b = (b_dyn, b_0) of (28) in one array (st_b0 holds x_ref(t_k) until lmpc_step) */
+static lmpc_real st_b[NY];
+#define st_bdyn st_b
+#define st_b0 (st_b + NX)
+static lmpc_real st_lb[NW], st_ub[NW], st_ur0[MM];
 #if LMPC_COMPACT
 static lmpc_real st_ur0w[NW];
 #endif
@@ -459,7 +463,7 @@ static void check(lmpc_real *res, lmpc_real *gap, lmpc_real *f)
     lmpc_real rs = LR(0.0), gp = LR(0.0), ff = LR(0.0);
     aeq_mul(eta_x, w, gbuf);
     for (i = 0; i < NY; ++i) {
-        gbuf[i] -= b[i];
+        gbuf[i] -= st_b[i];
         rs = rmax(rs, RFABS(gbuf[i]));
         gp += y[i] * gbuf[i];
     }
@@ -487,8 +491,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
     int i, a, kk, k = 0, kf = 0, it = 0, n_as = 0, code = C_MAXIT, finite = 1, done = 0, exact = 0;
     lmpc_real bmax = LR(0.0), bnorm, tol_g, tol_w, res, gap, f;
     for (i = 0; i < NY; ++i) {
-        const lmpc_real bi = i < NX ? st_bdyn[i] : st_b0[i - NX];
-        b[i] = bi;
+        const lmpc_real bi = st_b[i];
         if (!isfinite(bi)) finite = 0;
         else if (RFABS(bi) > bmax) bmax = RFABS(bi);
     }
@@ -500,8 +503,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
     tol_w = LR(1e-3) * LMPC_TOL;
     /* c = L^{-1} b = (L^{-1}_{:,x} b_dyn: prepared) + L^{-1}_{:,0} b_0 */
     (void)step;
-    for (i = 0; i < NY; ++i) cL[i] = s_cdyn[i];
-    bsp_acc(lmpc_linv0, 1, st_b0, cL);
+    bsp_acc(lmpc_linv0, 1, st_b0, cL);   /* cL is s_cdyn: the prepared part is used once */
     awT_mul(cL, e);                       /* e = A_w^T c */
     for (i = 0; i < NW; ++i) {
         inW[i] = 0; side[i] = LR(0.0); val[i] = LR(0.0); q[i] = LR(0.0);
@@ -646,9 +648,8 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
         lmpc_real gmax = LR(0.0);
         for (a = 0; a < k; ++a) { const int ia = W[a]; w[ia] = clip(val[ia], st_lb[ia], st_ub[ia]); }
         for (i = 0; i < NW; ++i) rbuf[i] = w[i] - wh[i] - q[i];
-        aw_mul(rbuf, gbuf);
-        for (i = NX; i < NY; ++i) gbuf[i] = LR(0.0);
-        for (i = 0; i < NY; ++i) gmax = rmax(gmax, RFABS(gbuf[i]));
+        aw_mul(rbuf, gbuf);   /* the x rows; the last n rows of A_w are zero */
+        for (i = 0; i < NX; ++i) gmax = rmax(gmax, RFABS(gbuf[i]));
         done = gmax <= tol_g;
         exact = done;
     }
@@ -669,8 +670,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
                 rbuf[i] = qn[i] - qb[i];
             }
             aw_mul(rbuf, gbuf);
-        for (i = NX; i < NY; ++i) gbuf[i] = LR(0.0);
-            for (i = 0; i < NY; ++i) gmax = rmax(gmax, RFABS(gbuf[i]));
+            for (i = 0; i < NX; ++i) gmax = rmax(gmax, RFABS(gbuf[i]));
             if (gmax <= tol_g) {
                 for (i = 0; i < NW; ++i) { q[i] = qb[i]; u[i] = ubar[i]; }
                 done = 1;
@@ -827,7 +827,7 @@ int lmpc_prepare(int k)
         for (i = 0; i < NY; ++i) s_cdyn[i] = lmpc_cdyn[(long)k * NY + i];
     }
 #endif
-    if (s_warm) awT_mul(s_y, s_uwarm);
+    if (s_warm) awT_mul(y, s_uwarm);   /* y: the dual of the last solve (kept until the next solve) */
     s_prep = k;
     return LMPC_OPTIMAL;
 }
@@ -856,7 +856,6 @@ int lmpc_step(int k, const lmpc_real x[LMPC_N], lmpc_real u_out[LMPC_M], lmpc_in
     for (i = 0; i < NN; ++i) st_b0[i] = x[i] - st_b0[i];   /* b_0 = x_0 - x_ref(t_k) */
     code = solve(k, s_warm, u0, uraw, &it, &res);
     if (code == C_NONFINITE) return LMPC_BAD_INPUT;
-    for (i = 0; i < NY; ++i) s_y[i] = y[i];
     s_warm = 1;
     for (i = 0; i < MM; ++i) u_out[i] = u0[i];
     code = code == C_OPTIMAL ? LMPC_OPTIMAL : (code == C_INFEASIBLE ? LMPC_INFEASIBLE : LMPC_NOT_CONVERGED);
