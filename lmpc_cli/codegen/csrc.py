@@ -9,7 +9,11 @@ iterative refinement and the status rule) and of :class:`lmpc_cli.track.Tracker`
 reference shift (27), the stage data of (28)/(41), the warm start, the clipping). Two
 products are reorganized (equal in exact arithmetic, not bit for bit): ``e = A_w^T (L^{-1} b)``
 instead of ``P^T b``, and ``eta_x' = -H_x^{-1} A_x^T y`` instead of ``X_q q + X_b b``; so
-``L^{-1} b`` is the one dense product with the plan-size matrix per step, and the sparse
+``L^{-1} b`` is the one product with the plan-size matrix per step. ``L^{-1}`` is applied by
+the components of its block structure (dense blocks within a component, the zero blocks
+between components skipped: :func:`lmpc_cli.codegen.generator.linv_components`), A and B by
+their nonzeros, T_c^{-1} and the shift matrices by fixed-size kernels (the loops over the s
+coefficients of a state have a constant trip count: gcc -O2 vectorizes them); other sparse
 matrices are stored compressed (rows, skipping exact zeros: the sums keep their order).
 No dynamic allocation: the work arrays are static (RAM), the matrices ``static const``.
 """
