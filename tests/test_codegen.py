@@ -282,6 +282,16 @@ def test_strict_flags_and_sanitizers(fp):
     assert [int(r[0]) for r in out[K:]] == [3, 3]  # a NaN state, a step past the plan: bad input
 
 
+def test_warm_start_reuse_is_the_same_step(fp, tmp_path):
+    """After a solve that returned y = -c (no multiplier, no refinement) the next warm start
+    A_w^T y is -e, kept instead of recomputed: the steps are those of the library that recomputes
+    it (-DLMPC_REUSE_WARM=0), bit for bit, on a flight with and without active bounds."""
+    d = tmp_path / "lib"
+    shutil.copytree(fp.dir, d)
+    text = fp.states_text()
+    assert run_example(build_example(fp.dir), text) == run_example(build_example(d, ["-DLMPC_REUSE_WARM=0"]), text)
+
+
 def test_makefile_builds(fp, tmp_path):
     if shutil.which("make") is None:
         pytest.skip("no make")

@@ -53,6 +53,12 @@ enum { C_OPTIMAL = 0, C_MAXIT = 1, C_DEPENDENT = 2, C_NONFINITE = 3, C_INFEASIBL
 
 /* the controller's state: the warm start (the dual y of the last solve: y below) */
 static int s_warm = 0;
+/* 1 when the last solve returned y = -c (no multiplier, no refinement): then A_w^T y = -e, bit for bit
+ * (negation commutes with the rounding), kept in s_uwarm, and lmpc_prepare does not compute it again */
+static int s_uw_ok = 0;
+#ifndef LMPC_REUSE_WARM
+#define LMPC_REUSE_WARM 1   /* 0: lmpc_prepare computes A_w^T y at every step (the same result) */
+#endif
 /* the prepared part of step s_prep (lmpc_prepare): the stage data st_*, L^{-1}_{:,x} b_dyn, A_w^T y_warm */
 static int s_prep = -1;
 static lmpc_real s_cdyn[NY], s_uwarm[NW];
@@ -439,14 +445,16 @@ static int eqp(int k)
 }
 
 /* y = P q - c, eta_x' = -H_x^{-1} A_x^T y (c = L^{-1} b given) */
-static void recon(const lmpc_real *restrict c, const lmpc_real *restrict qv, lmpc_real *restrict ex,
-                  lmpc_real *restrict yv)
+/* (returns the number of nonzero q: 0 when y = -c) */
+static int recon(const lmpc_real *restrict c, const lmpc_real *restrict qv, lmpc_real *restrict ex,
+                 lmpc_real *restrict yv)
 {
-    int i, r;
+    int i, r, nq = 0;
     for (i = 0; i < NY; ++i) yv[i] = -c[i];
     for (i = 0; i < NW; ++i) {
         const lmpc_real qi = qv[i];
         if (qi != LR(0.0)) {
+            ++nq;
             const lmpc_real *restrict col = lmpc_PT + (long)i * NY;
             for (r = 0; r < NY; ++r) yv[r] += col[r] * qi;
         }
@@ -458,6 +466,7 @@ static void recon(const lmpc_real *restrict c, const lmpc_real *restrict qv, lmp
     mvT(lmpc_Hxi, NX, NX, tx, ex);
     for (r = 0; r < NX; ++r) ex[r] = -ex[r];
 #endif
+    return nq;
 }
 
 /* g = A_eq z - b; res = ||g||_inf, gap = |y^T g|, f = cost */
@@ -492,7 +501,7 @@ static int final_code(int code, lmpc_real res, lmpc_real gap, lmpc_real f, lmpc_
 /* one solve of (28)/(41) for the stage data st_*; fills u0 (clipped), uraw, y */
 static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it_out, lmpc_real *res_out)
 {
-    int i, a, kk, k = 0, kf = 0, it = 0, n_as = 0, code = C_MAXIT, finite = 1, done = 0, exact = 0;
+    int i, a, kk, k = 0, kf = 0, it = 0, n_as = 0, code = C_MAXIT, finite = 1, done = 0, exact = 0, y_is_mc;
     lmpc_real bmax = LR(0.0), bnorm, tol_g, tol_w, res, gap, f;
     for (i = 0; i < NY; ++i) {
         const lmpc_real bi = st_b[i];
@@ -699,10 +708,11 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
         }
     }
     /* ---- outputs: eta_x', y, the honest residual ---- */
-    recon(cL, q, eta_x, y);
+    y_is_mc = recon(cL, q, eta_x, y) == 0;
     check(&res, &gap, &f);
     if (done && exact && final_code(code, res, gap, f, bnorm) != C_OPTIMAL) {
         int rep;
+        y_is_mc = 0;
         for (rep = 0; rep < 2; ++rep) {
             for (i = 0; i < NY; ++i) bneg[i] = -gbuf[i];
             linv_mul(bneg, c2);
@@ -722,6 +732,10 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
         }
     }
     code = final_code(code, res, gap, f, bnorm);
+    y_is_mc = LMPC_REUSE_WARM && y_is_mc;
+    if (y_is_mc)   /* the next step's warm start A_w^T y = A_w^T (-c) = -e */
+        for (i = 0; i < NW; ++i) s_uwarm[i] = -e[i];
+    s_uw_ok = y_is_mc;
     spmvT(&lmpc_U0FT, w, u0);
     for (i = 0; i < MM; ++i) {
         uraw[i] = u0[i] + st_ur0[i];
@@ -812,7 +826,7 @@ static void stage(int k)
 
 void lmpc_init(void) { lmpc_reset(); }
 
-void lmpc_reset(void) { s_warm = 0; s_prep = -1; }
+void lmpc_reset(void) { s_warm = 0; s_uw_ok = 0; s_prep = -1; }
 
 int lmpc_prepare(int k)
 {
@@ -831,7 +845,7 @@ int lmpc_prepare(int k)
         for (i = 0; i < NY; ++i) s_cdyn[i] = lmpc_cdyn[(long)k * NY + i];
     }
 #endif
-    if (s_warm) awT_mul(y, s_uwarm);   /* y: the dual of the last solve (kept until the next solve) */
+    if (s_warm && !s_uw_ok) awT_mul(y, s_uwarm);   /* y: the dual of the last solve (kept until the next solve) */
     s_prep = k;
     return LMPC_OPTIMAL;
 }
