@@ -240,7 +240,7 @@ static void linv_mul(const lmpc_real *restrict x, lmpc_real *restrict out)
     int i;
     for (i = 0; i < NY; ++i) out[i] = LR(0.0);
     bsp_acc(lmpc_linvx, SS, x, out);
-    mvT_acc(lmpc_linv0, NN, NY, x + NX, out);
+    bsp_acc(lmpc_linv0, 1, x + NX, out);
 }
 
 /* The structure of A_eq = [A_x, A_w; E0, 0] (lmpc_cli.problem.build): A_x = A kron I_s - I_n kron M^T,
@@ -516,7 +516,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
     tol_w = LR(1e-3) * LMPC_TOL;
     /* c = L^{-1} b = (L^{-1}_{:,x} b_dyn: prepared) + L^{-1}_{:,0} b_0 */
     (void)step;
-    mvT_acc(lmpc_linv0, NN, NY, st_b0, cL);   /* cL is s_cdyn: the prepared part is used once */
+    bsp_acc(lmpc_linv0, 1, st_b0, cL);   /* cL is s_cdyn: the prepared part is used once */
     awT_mul(cL, e);                       /* e = A_w^T c */
     for (i = 0; i < NW; ++i) {
         inW[i] = 0; side[i] = LR(0.0); val[i] = LR(0.0); q[i] = LR(0.0);

@@ -295,8 +295,7 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
     wr.array("lmpc_cmp_st", np.concatenate(comps), "int32_t")
     # L^{-1} by its nonzero state blocks: the columns of the x rows (s per state) and of the E0 rows
     wr.array("lmpc_linvx", linv_blocks(sv.Linv[:, :nx], n, s, s, comps))
-    # the E0 columns of L^{-1} dense (n rows of n s + n: long rows, faster than 12 small blocks)
-    wr.array("lmpc_linv0", np.ascontiguousarray(sv.Linv[nx:, :]))
+    wr.array("lmpc_linv0", linv_blocks(sv.Linv[:, nx:], n, s, 1, comps))
     wr.array("lmpc_G", sv.G)
     wr.array("lmpc_PT", np.ascontiguousarray(sv.P.T))
     # the factors of A_eq (A_x = A kron I_s - I_n kron M^T, A_w = B kron T_c^{-1}, E0 = I_n kron tau(0)^T)
