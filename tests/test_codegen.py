@@ -140,6 +140,28 @@ def test_auto_tables_take_the_smaller(fp, tmp_path):
     assert rep["tables"] == ("compact" if pb["compact"] <= pb["full"] else "full")
 
 
+@pytest.mark.parametrize("name,expected", [("fp", 4), ("user", 3)])
+def test_linv_components_drop_only_zero_blocks(name, expected, request):
+    """The products with L^{-1} skip the blocks between components: those are zero up to rounding,
+    and the components partition the states (the Flying Platform's four decoupled axes, the user
+    model's three double integrators)."""
+    from lmpc_cli.codegen.generator import BLOCK_TINY, linv_components
+    case = request.getfixturevalue(name)
+    sv, qp = case.tracker.solver, case.tracker.qp
+    n, s = qp.n, qp.s
+    comps = linv_components(sv.Linv, n, s)
+    assert sorted(np.concatenate(comps).tolist()) == list(range(n))
+    assert len(comps) == expected
+    own = np.r_[np.repeat(np.arange(n), s), np.arange(n)]
+    label = np.empty(n, dtype=int)
+    for g, st in enumerate(comps):
+        label[st] = g
+    across = label[own][:, None] != label[own][None, :]
+    assert np.abs(sv.Linv[across]).max(initial=0.0) <= BLOCK_TINY * np.abs(sv.Linv).max()
+    meta = json.loads((case.dir / "lmpc_codegen.json").read_text())
+    assert meta["const_bytes"]["lmpc_linvx"] == 8 * sum(len(c) ** 2 for c in comps) * s * (s + 1)
+
+
 # ----------------------------------------------------------------------------- agreement
 
 
@@ -258,6 +280,16 @@ def test_strict_flags_and_sanitizers(fp):
     u = np.array([r[2:] for r in out[:K]])
     assert np.max(np.abs(u - fp.flight.u) / fp.range) <= 1e-9
     assert [int(r[0]) for r in out[K:]] == [3, 3]  # a NaN state, a step past the plan: bad input
+
+
+def test_warm_start_reuse_is_the_same_step(fp, tmp_path):
+    """After a solve that returned y = -c (no multiplier, no refinement) the next warm start
+    A_w^T y is -e, kept instead of recomputed: the steps are those of the library that recomputes
+    it (-DLMPC_REUSE_WARM=0), bit for bit, on a flight with and without active bounds."""
+    d = tmp_path / "lib"
+    shutil.copytree(fp.dir, d)
+    text = fp.states_text()
+    assert run_example(build_example(fp.dir), text) == run_example(build_example(d, ["-DLMPC_REUSE_WARM=0"]), text)
 
 
 def test_makefile_builds(fp, tmp_path):
