@@ -8,6 +8,7 @@ arm-none-eabi-gcc is installed.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -95,6 +96,14 @@ def user(tmp_path_factory) -> Case:
     p = tmp / "di.yaml"
     p.write_text(USER_YAML.replace("MAXIT", "2000"))
     return Case(p, tmp, tables="full")
+
+
+@pytest.fixture(scope="module")
+def wind(tmp_path_factory) -> Case:
+    """configs/circle_wind.yaml (the offset-free estimate, the jet, drag) on a 1 s circle, compact tables."""
+    tmp = tmp_path_factory.mktemp("wind")
+    cfg = write_config_variant(ROOT / "configs" / "circle_wind.yaml", tmp / "wind.yaml", trajectory=SHORT)
+    return Case(cfg, tmp, tables="compact")
 
 
 def saturated(case: Case) -> int:
@@ -257,6 +266,121 @@ def test_infeasible_status(user):
     assert int(out[0][0]) == 2
 
 
+# ----------------------------------------------------------------------------- the offset-free estimate
+
+
+def agree_with_the_estimate(plan, cfg, tracker, lib_dir, states, ks=None) -> float:
+    """Python's Tracker and the C library stepped side by side on ``states`` (steps ``ks``, default
+    0, 1, ...): the inputs, the commanded inputs, the iterations and the estimate (x_s, u_s, w) at
+    every step; returns the largest input difference in units of each input's range."""
+    ctl = codegen.CController(lib_dir, plan, cfg)
+    rng = plan.model.u_max - plan.model.u_min
+    tracker.reset()
+    ctl.reset()
+    worst = 0.0
+    for k, x in zip(range(len(states)) if ks is None else ks, states):
+        r, rc = tracker.step(int(k), x), ctl.step(int(k), x)
+        worst = max(worst, np.max(np.abs(rc.u0 - r.u0) / rng), np.max(np.abs(rc.u0_raw - tracker.commanded(r)) / rng))
+        assert rc.iterations == r.iterations and rc.converged == r.converged
+        xs, us, w = ctl.estimate()
+        est = tracker.estimator
+        np.testing.assert_allclose(xs, est.target[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(us, est.target[1], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(w, est.w, rtol=0, atol=1e-12)
+    return worst
+
+
+def test_offset_free_generation(wind, fp):
+    meta = json.loads((wind.dir / "lmpc_codegen.json").read_text())
+    assert meta["offset_free"]["gain"] == wind.cfg.controller.offset_free_gain
+    assert meta["offset_free"]["plan_v"] is False  # a first trial: the plan has no learned v
+    of = {k: v for k, v in meta["const_bytes"].items() if k.startswith("lmpc_of_")}
+    assert set(of) == {"lmpc_of_Ad", "lmpc_of_Bd", "lmpc_of_Gdp", "lmpc_of_map"}
+    assert sum(of.values()) == meta["offset_free"]["const_bytes"]
+    assert "#define LMPC_OFFSET_FREE 1" in (wind.dir / "lmpc.h").read_text()
+    assert "#define LMPC_OFFSET_FREE 0" in (fp.dir / "lmpc.h").read_text()
+    assert json.loads((fp.dir / "lmpc_codegen.json").read_text())["offset_free"] is False
+    with pytest.raises(ConfigError, match="offset-free"):
+        codegen.CController(fp.dir).estimate()
+
+
+def test_offset_free_agrees(wind):
+    """The wind flight's states: the inputs, iterations and the estimate of C and Python at every step."""
+    assert wind.tracker.estimator is not None
+    du = agree_on_states(wind, codegen.CController(wind.dir, wind.plan, wind.cfg))
+    assert du.max() <= 1e-9
+    assert agree_with_the_estimate(wind.plan, wind.cfg, wind.tracker, wind.dir, wind.flight.x) <= 1e-9
+    assert np.abs(wind.tracker.estimator.target[1]).max() > 0.1  # the estimate is at work
+
+
+def test_offset_free_with_the_plans_v(wind, tmp_path):
+    """A plan with a learned disturbance v (here made up, large enough to saturate): the
+    prediction of the estimate has G_d v in it (the table lmpc_of_v), full tables."""
+    rng = np.random.default_rng(0)
+    plan = dataclasses.replace(wind.plan, eta_v=0.3 * rng.standard_normal(wind.plan.eta_v.shape))
+    tr = codegen.make_tracker(plan, wind.cfg)
+    rep = codegen.generate(plan, wind.cfg, tmp_path, tracker=tr, tables="full")
+    assert rep["offset_free"]["plan_v"] is True and "lmpc_of_v" in rep["const_bytes"]
+    fl = fly(plan, "py", wind.cfg, wind.opts, controller=tr)
+    m = plan.model
+    assert np.any((fl.u >= m.u_max - 1e-12) | (fl.u <= m.u_min + 1e-12))
+    assert agree_with_the_estimate(plan, wind.cfg, tr, tmp_path, fl.x) <= 1e-9
+
+
+def test_offset_free_skipped_steps_keep_the_estimate(wind):
+    """Steps that do not follow each other (a held command) leave the estimate as it is, in C as in Python."""
+    ks = [k for k in range(wind.flight.t.size) if k % 7 not in (3, 4)]
+    assert agree_with_the_estimate(wind.plan, wind.cfg, wind.tracker, wind.dir, wind.flight.x[ks], ks) <= 1e-9
+
+
+def test_lmpc_reset_forgets_the_estimate(wind):
+    ctl = codegen.CController(wind.dir, wind.plan, wind.cfg)
+    first = [ctl.step(k, x).u0 for k, x in enumerate(wind.flight.x)]
+    assert np.abs(ctl.estimate()[1]).max() > 0.1
+    ctl.reset()
+    for a in ctl.estimate():
+        assert np.all(a == 0.0)
+    again = [ctl.step(k, x).u0 for k, x in enumerate(wind.flight.x)]
+    np.testing.assert_array_equal(np.array(again), np.array(first))  # a new flight, bit for bit the first
+
+
+def test_offset_free_prepare_then_step_is_the_same_step(wind):
+    ctl = codegen.CController(wind.dir, wind.plan, wind.cfg)
+    plain = [ctl.step(k, x).u0 for k, x in enumerate(wind.flight.x)]
+    ctl.reset()
+    for k, x in enumerate(wind.flight.x):
+        ctl.prepare(k)
+        np.testing.assert_array_equal(ctl.step(k, x).u0, plain[k])
+
+
+def test_offset_free_cli_codegen_and_closed_loop_flight(wind, tmp_path):
+    """lmpc codegen accepts the offset-free config; lmpc fly --controller c:DIR flies it: the inputs,
+    the commanded inputs (u_s + u(0) before clipping) and the tracking figures of the Python flight."""
+    out = tmp_path / "c"
+    res = cli("codegen", wind.plan_path, "-o", out)
+    assert res.exit_code == 0, res.output
+    flight = tmp_path / "flight.h5"
+    res = cli("fly", wind.plan_path, "-o", flight, "--controller", f"c:{out}", "-q")
+    assert res.exit_code == 0, res.output
+    fl = art.read_flight(flight)
+    assert fl.status == "completed" and fl.solver == "gfdg-c"
+    assert np.max(np.abs(fl.u - wind.flight.u) / wind.range) <= 1e-9
+    assert np.max(np.abs(fl.u_cmd - wind.flight.u_cmd) / wind.range) <= 1e-9
+    a, b = tracking_errors(wind.flight, wind.plan), tracking_errors(fl, wind.plan)
+    for key in a:
+        assert b[key] == pytest.approx(a[key], rel=1e-9)
+
+
+def test_offset_free_sanitizers(wind):
+    exe = build_example(wind.dir, ["-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"])
+    nan_line = f"{wind.plan.t.size // 2} " + " ".join(["nan"] * wind.plan.model.n) + "\n"
+    out = run_example(exe, wind.states_text(nan_line))
+    K = wind.flight.t.size
+    u = np.array([r[2:] for r in out[:K]])
+    assert np.max(np.abs(u - wind.flight.u) / wind.range) <= 1e-9
+    assert int(out[K][0]) == 3
+
+
 # ----------------------------------------------------------------------------- compilation
 
 
@@ -326,12 +450,6 @@ def test_cross_compile(fp, tmp_path, cc, flags, precision):
 
 
 # ----------------------------------------------------------------------------- bad input
-
-
-def test_offset_free_is_refused(fp, tmp_path):
-    cfg = write_config_variant(fp.cfg_path, tmp_path / "of.yaml", controller={"offset_free": True})
-    with pytest.raises(ConfigError, match="offset_free"):
-        codegen.generate(fp.plan, load_config(cfg), tmp_path / "c")
 
 
 def test_unwritable_dir(fp, tmp_path):

@@ -117,6 +117,15 @@ class CController:
         except AttributeError as exc:
             raise ConfigError(f"--controller c:{d}: liblmpc.so lacks a function of this lmpc ({exc}); "
                               "run lmpc codegen again") from None
+        #: the library carries the offset-free estimate (controller.offset_free)
+        self.offset_free = bool(meta.get("offset_free"))
+        if self.offset_free:
+            try:
+                self._lib.lmpc_estimate.argtypes = [arr_n, arr_m, arr_n]
+                self._lib.lmpc_estimate.restype = None
+            except AttributeError as exc:
+                raise ConfigError(f"--controller c:{d}: liblmpc.so lacks lmpc_estimate ({exc}); "
+                                  "run lmpc codegen again") from None
         self._lib.lmpc_init()
         self._npd = npd
         xr = np.empty((self.K, self.n))
@@ -152,8 +161,20 @@ class CController:
             raise ConfigError(f"c controller: step {k} outside the plan's 0..{self.K - 1}")
 
     def reset(self) -> None:
-        """Forget the warm start (``lmpc_reset``)."""
+        """Forget the warm start and the offset-free estimate (``lmpc_reset``)."""
         self._lib.lmpc_reset()
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``lmpc_estimate``: the offset-free target (x_s (n,), u_s (m,)) and the filtered model error
+        w (n,) after the last step (as :class:`lmpc_cli.estimate.OffsetFree`'s ``target`` and ``w``).
+        ConfigError for a library without the estimate."""
+        if not self.offset_free:
+            raise ConfigError("c controller: the library has no offset-free estimate (controller.offset_free)")
+        xs, us, w = (self.real * self.n)(), (self.real * self.m)(), (self.real * self.n)()
+        self._lib.lmpc_estimate(xs, us, w)
+        npd = self._npd
+        return (np.frombuffer(xs, dtype=npd).astype(float), np.frombuffer(us, dtype=npd).astype(float),
+                np.frombuffer(w, dtype=npd).astype(float))
 
     def decision_variables(self) -> dict:
         """The same QP as pmpc's: n s + m s variables, n s + n equalities, m s_c bounds."""

@@ -82,6 +82,17 @@ static lmpc_real st_ur0w[NW];
 #if !LMPC_HX_DIAG
 static lmpc_real hxe[NX];
 #endif
+#if LMPC_OFFSET_FREE
+/* the offset-free estimate (lmpc_cli.estimate.OffsetFree): the filtered one-step model error w, the
+ * steady-state target (x_s, u_s); the state and the (clipped) input of the last step (of_has: there is
+ * one, step of_k); of_obs: the prepared step follows it, with the prediction's products of_gv = G_d v,
+ * of_ax = A_d x_prev, of_bu = B_d u_prev */
+static int of_has = 0, of_k = 0, of_obs = 0;
+static lmpc_real of_w[NN], of_xs[NN], of_us[MM], of_xp[NN], of_up[MM], of_ax[NN], of_bu[NN];
+#if LMPC_OF_V
+static lmpc_real of_gv[NN];
+#endif
+#endif
 
 static lmpc_real rmax(lmpc_real a, lmpc_real b_) { return (b_ > a) ? b_ : a; }
 static lmpc_real clip(lmpc_real v, lmpc_real lo, lmpc_real hi)
@@ -739,6 +750,9 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
     spmvT(&lmpc_U0FT, w, u0);
     for (i = 0; i < MM; ++i) {
         uraw[i] = u0[i] + st_ur0[i];
+#if LMPC_OFFSET_FREE
+        uraw[i] += of_us[i];   /* the input in force is u_s + u(0): the QP's bounds are shifted by u_s */
+#endif
         u0[i] = clip(uraw[i], lmpc_u_min[i], lmpc_u_max[i]);
     }
     *it_out = it;
@@ -824,9 +838,81 @@ static void stage(int k)
 #endif
 }
 
+#if LMPC_OFFSET_FREE
+/* ---- the offset-free estimate (lmpc_cli.estimate.OffsetFree, lmpc_cli.track.Tracker.step) ----
+ * At step k following step k - 1 (state x_prev, applied input u_prev, the plan's v_{k-1} of (30)):
+ *   w <- w + g (((x - G_d v) - A_d x_prev - B_d u_prev) - w),  d = G_d^+ w,  (x_s, u_s) = map d;
+ * then b_0 = x - x_ref(t_k) - x_s, the bounds of w' shifted by -u_s, the input clip(u_s + u(0)).
+ * Steps that do not follow each other (a held command, a lost estimate) leave the estimate as it is. */
+static void of_mv(const lmpc_real *restrict A, const int rows, const int cols, const lmpc_real *restrict x,
+                  lmpc_real *restrict out)
+{
+    int i, l;
+    for (i = 0; i < rows; ++i) {
+        lmpc_real acc = LR(0.0);
+        for (l = 0; l < cols; ++l) acc += A[i * cols + l] * x[l];
+        out[i] = acc;
+    }
+}
+
+/* the part of step k that does not depend on its state: the prediction's products */
+static void of_prepare(int k)
+{
+    of_obs = of_has && of_k == k - 1;
+    if (!of_obs) return;
+#if LMPC_OF_V
+    of_mv(lmpc_of_Gd, NN, LMPC_NV, lmpc_of_v + (long)(k - 1) * LMPC_NV, of_gv);
+#endif
+    of_mv(lmpc_of_Ad, NN, NN, of_xp, of_ax);
+    of_mv(lmpc_of_Bd, NN, MM, of_up, of_bu);
+}
+
+/* the update with the state x of the prepared step (when it follows the last one) */
+static void of_observe(const lmpc_real *restrict x)
+{
+    int i;
+    lmpc_real d[LMPC_NV], xsus[NN + MM];
+    if (!of_obs) return;
+    for (i = 0; i < NN; ++i) {
+#if LMPC_OF_V
+        const lmpc_real z = x[i] - of_gv[i];
+#else
+        const lmpc_real z = x[i];   /* the plan's v is zero at every step */
+#endif
+        of_w[i] = of_w[i] + LMPC_OF_GAIN * (z - of_ax[i] - of_bu[i] - of_w[i]);
+    }
+    of_mv(lmpc_of_Gdp, LMPC_NV, NN, of_w, d);
+    of_mv(lmpc_of_map, NN + MM, LMPC_NV, d, xsus);
+    for (i = 0; i < NN; ++i) of_xs[i] = xsus[i];
+    for (i = 0; i < MM; ++i) of_us[i] = xsus[NN + i];
+}
+
+void lmpc_estimate(lmpc_real x_s[LMPC_N], lmpc_real u_s[LMPC_M], lmpc_real w_out[LMPC_N])
+{
+    int i;
+    for (i = 0; i < NN; ++i) {
+        if (x_s) x_s[i] = of_xs[i];
+        if (w_out) w_out[i] = of_w[i];
+    }
+    if (u_s)
+        for (i = 0; i < MM; ++i) u_s[i] = of_us[i];
+}
+#endif
+
 void lmpc_init(void) { lmpc_reset(); }
 
-void lmpc_reset(void) { s_warm = 0; s_uw_ok = 0; s_prep = -1; }
+void lmpc_reset(void)
+{
+    s_warm = 0; s_uw_ok = 0; s_prep = -1;
+#if LMPC_OFFSET_FREE
+    {   /* back to no estimate */
+        int i;
+        of_has = 0; of_k = 0; of_obs = 0;
+        for (i = 0; i < NN; ++i) { of_w[i] = LR(0.0); of_xs[i] = LR(0.0); }
+        for (i = 0; i < MM; ++i) of_us[i] = LR(0.0);
+    }
+#endif
+}
 
 int lmpc_prepare(int k)
 {
@@ -846,6 +932,9 @@ int lmpc_prepare(int k)
     }
 #endif
     if (s_warm && !s_uw_ok) awT_mul(y, s_uwarm);   /* y: the dual of the last solve (kept until the next solve) */
+#if LMPC_OFFSET_FREE
+    of_prepare(k);
+#endif
     s_prep = k;
     return LMPC_OPTIMAL;
 }
@@ -871,10 +960,25 @@ int lmpc_step(int k, const lmpc_real x[LMPC_N], lmpc_real u_out[LMPC_M], lmpc_in
         if (!isfinite(x[i])) return LMPC_BAD_INPUT;
     if (s_prep != k) lmpc_prepare(k);
     s_prep = -1;
+#if LMPC_OFFSET_FREE
+    of_observe(x);
+    for (i = 0; i < NN; ++i) st_b0[i] = x[i] - st_b0[i] - of_xs[i];   /* b_0 = x_0 - x_ref(t_k) - x_s */
+    for (i = 0; i < NW; ++i) {   /* the bounds of w' shifted by -u_s (each input's s_c instants) */
+        st_lb[i] -= of_us[i / LMPC_SC];
+        st_ub[i] -= of_us[i / LMPC_SC];
+    }
+#else
     for (i = 0; i < NN; ++i) st_b0[i] = x[i] - st_b0[i];   /* b_0 = x_0 - x_ref(t_k) */
+#endif
     code = solve(k, s_warm, u0, uraw, &it, &res);
     if (code == C_NONFINITE) return LMPC_BAD_INPUT;
     s_warm = 1;
+#if LMPC_OFFSET_FREE
+    of_has = 1;   /* the state and the input applied at step k */
+    of_k = k;
+    for (i = 0; i < NN; ++i) of_xp[i] = x[i];
+    for (i = 0; i < MM; ++i) of_up[i] = u0[i];
+#endif
     for (i = 0; i < MM; ++i) u_out[i] = u0[i];
     code = code == C_OPTIMAL ? LMPC_OPTIMAL : (code == C_INFEASIBLE ? LMPC_INFEASIBLE : LMPC_NOT_CONVERGED);
     if (info) {

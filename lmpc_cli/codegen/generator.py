@@ -3,10 +3,12 @@ r"""``lmpc codegen``: the tracking controller of a plan as a dependency-free C99
 What is exported is the controller ``lmpc fly`` runs (``pmpc``, :class:`lmpc_cli.track.Tracker`
 with the GFDG solver, tuned from the config's controller section): the reference shift (27),
 the stage data of (28)/(41), the GFDG solve with its active-set finish, the warm start (the
-last dual, ``warm="keep"``) and the clipping. The files (docs/codegen.md):
+last dual, ``warm="keep"``), the clipping and, with ``controller.offset_free``, the in-flight
+estimate of :class:`lmpc_cli.estimate.OffsetFree` (compiled in only then: ``LMPC_OFFSET_FREE``). The files (docs/codegen.md):
 
 - ``lmpc.h``: the sizes (fixed by the plan and the tuning), the API
-  (``lmpc_init``, ``lmpc_reset``, ``lmpc_step``, ``lmpc_reference``), the status codes;
+  (``lmpc_init``, ``lmpc_reset``, ``lmpc_step``, ``lmpc_reference``; ``lmpc_estimate`` with the
+  offset-free estimate), the status codes;
 - ``lmpc.c``: the solver and the tracker (:data:`lmpc_cli.codegen.csrc.SOLVER_C`);
 - ``lmpc_data.c``: the constant data, ``static const`` arrays (flash); the plan either as
   per-interval coefficients plus the shift matrices of (27) (``compact``) or as every step's
@@ -47,7 +49,8 @@ TABLES = ("auto", "compact", "full")
 
 def fingerprint(plan: Plan, cfg) -> str:
     """sha256 (16 hex) of what the generated code depends on: the plan's model, basis and
-    coefficients, and the controller tuning (Q, R, s, t_constraints, tol, max_iter)."""
+    coefficients, and the controller tuning (Q, R, s, t_constraints, tol, max_iter; offset_free and
+    its gain when the estimate is on)."""
     h = hashlib.sha256()
     m = plan.model
     for a in (m.A, m.B, m.G, m.u_min, m.u_max, plan.eta_x, plan.eta_u, plan.eta_v, plan.x_b,
@@ -59,6 +62,8 @@ def fingerprint(plan: Plan, cfg) -> str:
     tune = {"s_plan": plan.s, "lam": plan.lam, "T": plan.T, "Ts": plan.Ts, "rule": plan.t_constraints_rule,
             "Q": np.asarray(c.Q, dtype=float).tolist(), "R": np.asarray(c.R, dtype=float).tolist(),
             "s": c.s, "t_constraints": c.t_constraints, "tol": c.tol, "max_iter": c.max_iter}
+    if c.offset_free:  # (only then: the fingerprints of the libraries without the estimate are unchanged)
+        tune.update(offset_free=True, offset_free_gain=float(c.offset_free_gain))
     h.update(json.dumps(tune, sort_keys=True, default=str).encode())
     return h.hexdigest()[:16]
 
@@ -67,9 +72,6 @@ def make_tracker(plan: Plan, cfg):
     """The Python controller the C code translates (``pmpc`` with GFDG), or a ConfigError saying why
     this tuning cannot be exported."""
     c = cfg.controller
-    if c.offset_free:
-        raise ConfigError("controller.offset_free: lmpc codegen does not export the offset-free estimate "
-                          "(docs/codegen.md); set it to false")
     if c.solver != "gfdg":
         raise ConfigError(f"controller.solver: lmpc codegen exports the gfdg solver, the config has "
                           f"{c.solver!r}; set it to gfdg")
@@ -213,7 +215,7 @@ typedef struct {{
 }} lmpc_info;
 
 void lmpc_init(void);
-void lmpc_reset(void);  /* forget the warm start */
+void lmpc_reset(void);  /* forget the warm start (and the offset-free estimate) */
 /* k: the step (t_k = k Ts); x: the state estimate (absolute); u_out: the input to apply
  * (deviation from hover, clipped to the box); info may be NULL. Returns the status. */
 int lmpc_step(int k, const lmpc_real x[LMPC_N], lmpc_real u_out[LMPC_M], lmpc_info *info);
@@ -223,6 +225,11 @@ int lmpc_step(int k, const lmpc_real x[LMPC_N], lmpc_real u_out[LMPC_M], lmpc_in
 int lmpc_prepare(int k);
 /* the reference state (absolute) and input (deviation) at step k: 0, or LMPC_BAD_INPUT */
 int lmpc_reference(int k, lmpc_real x_ref[LMPC_N], lmpc_real u_ref[LMPC_M]);
+#if LMPC_OFFSET_FREE
+/* the offset-free estimate after the last lmpc_step: the steady-state target x_s (subtracted from b_0),
+ * u_s (added to the input) and the filtered one-step model error w; any pointer may be NULL */
+void lmpc_estimate(lmpc_real x_s[LMPC_N], lmpc_real u_s[LMPC_M], lmpc_real w[LMPC_N]);
+#endif
 
 #ifdef LMPC_INTERNAL
 typedef struct {{ int rows, cols; const int32_t *ptr; const {itype} *idx; const lmpc_real *val; }} lmpc_csr;
@@ -251,7 +258,7 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
 
     Raises
     ------
-    ConfigError : an option, a tuning that cannot be exported (offset-free, another solver), or
+    ConfigError : an option, a tuning that cannot be exported (another solver), or
         an unwritable ``out_dir``.
     """
     if precision not in PRECISIONS:
@@ -350,6 +357,21 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
                "extern const lmpc_csr lmpc_U0FT;",
                "extern const lmpc_real lmpc_hx[], lmpc_hxi[];" if hx_diag else
                "extern const lmpc_real lmpc_Hx[], lmpc_Hxi[];"]
+    # --- the offset-free estimate (lmpc_cli.estimate.OffsetFree): the model (32) discretized, G_d^+,
+    # the steady-state map of the KKT system and the plan's v at every step (when not all zero)
+    est = tr.estimator
+    of_v = False
+    if est is not None:
+        wr.array("lmpc_of_Ad", est.Ad)
+        wr.array("lmpc_of_Bd", est.Bd)
+        wr.array("lmpc_of_Gdp", est.Gd_pinv)
+        wr.array("lmpc_of_map", est.map)
+        of_v = bool(np.any(est.v_plan != 0.0))
+        externs.append("extern const lmpc_real lmpc_of_Ad[], lmpc_of_Bd[], lmpc_of_Gdp[], lmpc_of_map[];")
+        if of_v:
+            wr.array("lmpc_of_Gd", est.Gd)
+            wr.array("lmpc_of_v", est.v_plan)
+            externs.append("extern const lmpc_real lmpc_of_Gd[], lmpc_of_v[];")
     # --- the plan
     if form == "compact":
         A_x, B_u, G_v = dynamics_matrices(qp.model, sp, plan.lam)   # (10), (31) in the plan's basis
@@ -385,6 +407,8 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
              "MAX_ITER": sv.max_iter, "MAX_AS": sv.max_as, "TOL": wr._num(sv.tol),
              "PIVOT_TOL": wr._num(1e-10), "RESTART": int(sv.restart), "HX_DIAG": int(hx_diag),
              "COMPACT": int(form == "compact"), "NBLK": nblk, "NCMP": len(comps), "USE_FLOAT": int(precision == "float"),
+             "OFFSET_FREE": int(est is not None), "OF_V": int(of_v),
+             "OF_GAIN": wr._num(est.gain if est is not None else 0.0),
              "TS": wr._num(plan.Ts), "LAMBDA": wr._num(plan.lam), "FINGERPRINT": f'"{fp}"'}
     itype = "uint16_t" if max(ny, nx + nw, nw) < 65536 else "int32_t"
     header = _header(sizes, "float" if precision == "float" else "double", itype, externs)
@@ -393,11 +417,16 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
     # the static work arrays of lmpc.c (bss): 6 of NY, 24 of NW, 5 of NX, the packed factor NW (NW + 1) / 2, ...
     ram = (real_bytes * (6 * ny + 24 * nw + nw * (nw + 1) // 2 + 5 * nx + (0 if hx_diag else nx) + n + m
                          + m * s) + 4 * nw + nw + m + 4)
+    if est is not None:  # the estimate: w, x_s, u_s, the last state and input, the prepared products
+        ram += real_bytes * (6 * n + 2 * m) + 3 * 4
     report = {
         "lmpc_version": __version__, "fingerprint": fp, "precision": precision, "tables": form,
         "sizes": {"n": n, "m": m, "nv": nv, "s": s, "s_plan": sp, "s_c": qp.s_c, "K": K, "intervals": NI,
                   "steps_per_interval": steps, "Ts": plan.Ts},
         "tuning": {"tol": sv.tol, "max_iter": sv.max_iter, "max_active_set": sv.max_as},
+        "offset_free": ({"gain": est.gain, "plan_v": of_v,
+                         "const_bytes": int(sum(v for k_, v in wr.sizes.items() if k_.startswith("lmpc_of_")))}
+                        if est is not None else False),
         "const_bytes": dict(wr.sizes), "const_bytes_total": int(sum(wr.sizes.values())),
         "plan_bytes": {"compact": real_bytes * compact_n, "full": real_bytes * full_n},
         "ram_bytes_static": int(ram),
