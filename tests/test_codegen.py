@@ -236,6 +236,14 @@ def test_float_precision(fp, tmp_path):
     assert worst <= 1e-4  # single precision: the inputs, not the status, are what is checked
 
 
+def test_offset_free_float_precision(wind, tmp_path):
+    codegen.generate(wind.plan, wind.cfg, tmp_path, precision="float", tracker=wind.tracker)
+    ctl = codegen.CController(tmp_path, wind.plan, wind.cfg)
+    worst = max(np.max(np.abs(ctl.step(k, x).u0 - wind.flight.u[k]) / wind.range)
+                for k, x in enumerate(wind.flight.x))
+    assert worst <= 1e-4
+
+
 def test_forced_non_convergence_status_codes(tmp_path):
     p = tmp_path / "di.yaml"
     p.write_text(USER_YAML.replace("MAXIT", "1"))
@@ -438,11 +446,13 @@ CROSS = [("arm-none-eabi-gcc", ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard"
          ("aarch64-linux-gnu-gcc", ["-mcpu=cortex-a53"], "double")]
 
 
+@pytest.mark.parametrize("name", ["fp", "wind"])
 @pytest.mark.parametrize("cc,flags,precision", CROSS, ids=["cortex-m4", "cortex-a53"])
-def test_cross_compile(fp, tmp_path, cc, flags, precision):
+def test_cross_compile(name, tmp_path, cc, flags, precision, request):
     if shutil.which(cc) is None:
         pytest.skip(f"no {cc}")
-    codegen.generate(fp.plan, fp.cfg, tmp_path, precision=precision, tracker=fp.tracker)
+    case = request.getfixturevalue(name)
+    codegen.generate(case.plan, case.cfg, tmp_path, precision=precision, tracker=case.tracker)
     size_tool = cc[:-3] + "size"
     sizes = codegen.object_sizes(tmp_path, cc=cc, cflags=flags, size_tool=size_tool)
     assert sizes["lmpc.o"]["text"] > 0 and sizes["lmpc_data.o"]["text"] > 0
