@@ -303,7 +303,7 @@ def test_offset_free_generation(wind, fp):
     assert meta["offset_free"]["gain"] == wind.cfg.controller.offset_free_gain
     assert meta["offset_free"]["plan_v"] is False  # a first trial: the plan has no learned v
     of = {k: v for k, v in meta["const_bytes"].items() if k.startswith("lmpc_of_")}
-    assert set(of) == {"lmpc_of_Ad", "lmpc_of_Bd", "lmpc_of_Gdp", "lmpc_of_map"}
+    assert set(of) == {"lmpc_of_AdT", "lmpc_of_BdT", "lmpc_of_GdpT", "lmpc_of_mapT"}
     assert sum(of.values()) == meta["offset_free"]["const_bytes"]
     assert "#define LMPC_OFFSET_FREE 1" in (wind.dir / "lmpc.h").read_text()
     assert "#define LMPC_OFFSET_FREE 0" in (fp.dir / "lmpc.h").read_text()

@@ -843,28 +843,18 @@ static void stage(int k)
  * At step k following step k - 1 (state x_prev, applied input u_prev, the plan's v_{k-1} of (30)):
  *   w <- w + g (((x - G_d v) - A_d x_prev - B_d u_prev) - w),  d = G_d^+ w,  (x_s, u_s) = map d;
  * then b_0 = x - x_ref(t_k) - x_s, the bounds of w' shifted by -u_s, the input clip(u_s + u(0)).
- * Steps that do not follow each other (a held command, a lost estimate) leave the estimate as it is. */
-static void of_mv(const lmpc_real *restrict A, const int rows, const int cols, const lmpc_real *restrict x,
-                  lmpc_real *restrict out)
-{
-    int i, l;
-    for (i = 0; i < rows; ++i) {
-        lmpc_real acc = LR(0.0);
-        for (l = 0; l < cols; ++l) acc += A[i * cols + l] * x[l];
-        out[i] = acc;
-    }
-}
-
+ * Steps that do not follow each other (a held command, a lost estimate) leave the estimate as it is.
+ * The matrices are stored transposed: mvT applies them (each entry summed over the columns in order). */
 /* the part of step k that does not depend on its state: the prediction's products */
 static void of_prepare(int k)
 {
     of_obs = of_has && of_k == k - 1;
     if (!of_obs) return;
 #if LMPC_OF_V
-    of_mv(lmpc_of_Gd, NN, LMPC_NV, lmpc_of_v + (long)(k - 1) * LMPC_NV, of_gv);
+    mvT(lmpc_of_GdT, LMPC_NV, NN, lmpc_of_v + (long)(k - 1) * LMPC_NV, of_gv);
 #endif
-    of_mv(lmpc_of_Ad, NN, NN, of_xp, of_ax);
-    of_mv(lmpc_of_Bd, NN, MM, of_up, of_bu);
+    mvT(lmpc_of_AdT, NN, NN, of_xp, of_ax);
+    mvT(lmpc_of_BdT, MM, NN, of_up, of_bu);
 }
 
 /* the update with the state x of the prepared step (when it follows the last one) */
@@ -881,8 +871,8 @@ static void of_observe(const lmpc_real *restrict x)
 #endif
         of_w[i] = of_w[i] + LMPC_OF_GAIN * (z - of_ax[i] - of_bu[i] - of_w[i]);
     }
-    of_mv(lmpc_of_Gdp, LMPC_NV, NN, of_w, d);
-    of_mv(lmpc_of_map, NN + MM, LMPC_NV, d, xsus);
+    mvT(lmpc_of_GdpT, NN, LMPC_NV, of_w, d);
+    mvT(lmpc_of_mapT, LMPC_NV, NN + MM, d, xsus);
     for (i = 0; i < NN; ++i) of_xs[i] = xsus[i];
     for (i = 0; i < MM; ++i) of_us[i] = xsus[NN + i];
 }
@@ -963,9 +953,11 @@ int lmpc_step(int k, const lmpc_real x[LMPC_N], lmpc_real u_out[LMPC_M], lmpc_in
 #if LMPC_OFFSET_FREE
     of_observe(x);
     for (i = 0; i < NN; ++i) st_b0[i] = x[i] - st_b0[i] - of_xs[i];   /* b_0 = x_0 - x_ref(t_k) - x_s */
-    for (i = 0; i < NW; ++i) {   /* the bounds of w' shifted by -u_s (each input's s_c instants) */
-        st_lb[i] -= of_us[i / LMPC_SC];
-        st_ub[i] -= of_us[i / LMPC_SC];
+    for (i = 0; i < MM; ++i) {   /* the bounds of w' shifted by -u_s (each input's s_c instants) */
+        const lmpc_real us = of_us[i];
+        lmpc_real *restrict lb = st_lb + i * LMPC_SC, *restrict ub = st_ub + i * LMPC_SC;
+        int r;
+        for (r = 0; r < LMPC_SC; ++r) { lb[r] -= us; ub[r] -= us; }
     }
 #else
     for (i = 0; i < NN; ++i) st_b0[i] = x[i] - st_b0[i];   /* b_0 = x_0 - x_ref(t_k) */

@@ -362,16 +362,17 @@ def generate(plan: Plan, cfg, out_dir: str | Path, precision: str = "double", ta
     est = tr.estimator
     of_v = False
     if est is not None:
-        wr.array("lmpc_of_Ad", est.Ad)
-        wr.array("lmpc_of_Bd", est.Bd)
-        wr.array("lmpc_of_Gdp", est.Gd_pinv)
-        wr.array("lmpc_of_map", est.map)
+        # transposed (row-major A^T: mvT applies A, each entry summed in numpy's order of the columns)
+        wr.array("lmpc_of_AdT", est.Ad.T)
+        wr.array("lmpc_of_BdT", est.Bd.T)
+        wr.array("lmpc_of_GdpT", est.Gd_pinv.T)
+        wr.array("lmpc_of_mapT", est.map.T)
         of_v = bool(np.any(est.v_plan != 0.0))
-        externs.append("extern const lmpc_real lmpc_of_Ad[], lmpc_of_Bd[], lmpc_of_Gdp[], lmpc_of_map[];")
+        externs.append("extern const lmpc_real lmpc_of_AdT[], lmpc_of_BdT[], lmpc_of_GdpT[], lmpc_of_mapT[];")
         if of_v:
-            wr.array("lmpc_of_Gd", est.Gd)
+            wr.array("lmpc_of_GdT", est.Gd.T)
             wr.array("lmpc_of_v", est.v_plan)
-            externs.append("extern const lmpc_real lmpc_of_Gd[], lmpc_of_v[];")
+            externs.append("extern const lmpc_real lmpc_of_GdT[], lmpc_of_v[];")
     # --- the plan
     if form == "compact":
         A_x, B_u, G_v = dynamics_matrices(qp.model, sp, plan.lam)   # (10), (31) in the plan's basis
