@@ -1,7 +1,8 @@
 """lmpc codegen (issue 19): the tracking controller as C99, against the Python controller.
 
 Short plans only: a Flying Platform circle of 1 s (the paper's tuning, configs/circle.yaml,
-with a disturbance that saturates the flaps) and a user's linear model written here. The
+with a disturbance that saturates the flaps), the same circle with configs/circle_wind.yaml (the
+offset-free estimate) and a user's linear model written here. The
 C compiler is needed (skipped without one); the Cortex-M4 build only when
 arm-none-eabi-gcc is installed.
 """

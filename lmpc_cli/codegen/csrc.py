@@ -6,7 +6,9 @@ r"""The C99 sources of ``lmpc codegen``: the fixed solver/tracker code (``lmpc.c
 (:func:`lmpc_cli.solvers.gfdg._solve_loops`: the active-set phase with the Goldfarb-Idnani
 additions, the GFDG phase with momentum and restart, the honest residual check, the
 iterative refinement and the status rule) and of :class:`lmpc_cli.track.Tracker` (the
-reference shift (27), the stage data of (28)/(41), the warm start, the clipping). Two
+reference shift (27), the stage data of (28)/(41), the warm start, the clipping; with
+``LMPC_OFFSET_FREE`` the estimate of :class:`lmpc_cli.estimate.OffsetFree`, its target shifting
+b_0, the bounds and the applied input). Two
 products are reorganized (equal in exact arithmetic, not bit for bit): ``e = A_w^T (L^{-1} b)``
 instead of ``P^T b``, and ``eta_x' = -H_x^{-1} A_x^T y`` instead of ``X_q q + X_b b``; so
 ``L^{-1} b`` is the one product with the plan-size matrix per step. ``L^{-1}`` is applied by
