@@ -38,7 +38,7 @@ import numpy as np
 
 from . import basis, estimate, problem
 from .artifacts import Plan
-from .errors import ConfigError
+from .errors import ConfigError, RunTimeFailure
 from .problem import QPStructure, SolveResult, StageData
 from .solvers import make_solver
 
@@ -157,8 +157,14 @@ class Tracker:
                          self.eta_x_ref[k], self.eta_u_ref[k])
 
     def step(self, k: int, x0: np.ndarray) -> SolveResult:
-        """Solve (28)/(41) at step k, warm-started from the previous step's dual."""
+        """Solve (28)/(41) at step k, warm-started from the previous step's dual.
+
+        A non-finite ``x0`` raises :class:`RunTimeFailure` and changes nothing: neither the
+        warm start nor the in-flight estimate (which would otherwise keep the NaN)."""
         if self.estimator is not None:
+            if not np.isfinite(x0).all():
+                raise RunTimeFailure("tracker: the state estimate is not finite (NaN or inf); "
+                                     "the in-flight estimate is left as it was")
             self.estimator.observe(k, x0)
         res = self.solver.solve(self.data(k, x0), warm=self._warm)
         self._warm = self.solver.shift_warm(res.dual, self._shift_dt) if res.dual is not None else None  # pragma: no mutate

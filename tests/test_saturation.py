@@ -402,3 +402,26 @@ def test_offset_free_input_is_the_target_plus_u0_inside_the_box(circle):
         assert np.all(raw >= plan.model.u_min - 1e-9) and np.all(raw <= plan.model.u_max + 1e-9)
         np.testing.assert_allclose(res.u0, np.clip(raw, plan.model.u_min, plan.model.u_max), atol=1e-12)
         assert np.max(np.abs(res.u0 - raw)) < 1e-9
+
+
+def test_a_non_finite_state_leaves_the_offset_free_estimate_untouched(circle):
+    """A NaN state is refused (RunTimeFailure) before the estimate (34)-like filter sees it:
+    the next finite steps give bit for bit what a tracker that never saw the NaN gives (the C
+    export, lmpc_step's LMPC_BAD_INPUT, behaves the same way)."""
+    from lmpc_cli.errors import RunTimeFailure
+    cfg, plan = circle
+    a = make_controller("pmpc", plan, cfg, offset_free=True)
+    b = make_controller("pmpc", plan, cfg, offset_free=True)
+    rng = np.random.default_rng(5)
+    xs = plan.x[:30] + 0.02 * rng.normal(size=(30, plan.model.n))
+    for k in range(20):
+        a.step(k, xs[k])
+        b.step(k, xs[k])
+    bad = xs[20].copy()
+    bad[3] = np.nan
+    with pytest.raises(RunTimeFailure, match="not finite"):
+        a.step(20, bad)
+    assert np.all(np.isfinite(a.estimator.w))
+    for k in range(20, 30):
+        ra, rb = a.step(k, xs[k]), b.step(k, xs[k])
+        np.testing.assert_array_equal(ra.u0, rb.u0)
