@@ -40,10 +40,13 @@ _HELPERS = ("_mvT", "_chol_rows", "_cho_solve_inplace", "_back_solve_inplace", "
             "_check", "_eqp_loops")
 PATHS = ["numpy", "loops"] + (["numba"] if gfdg.HAVE_NUMBA else [])
 
-#: states whose solution (two active bounds) is reached through a dependent third bound
-#: (found by scanning a grid; the test asserts that the dependent step is taken)
-DEPENDENT_STATES = [[-1.0, -0.9], [1.2, 0.3], [1.4, 0.3], [1.4, 0.6], [1.6, 0.6], [1.6, 0.9],
-                    [1.6, 1.2]]
+#: per basis size s, states whose solution (m s - n active bounds) is reached through a bound
+#: dependent on the others and the equalities (found by scanning a grid; the test asserts that
+#: the dependent step is taken): s = 4, two degrees of freedom, a third bound; s = 3, one
+#: degree of freedom, a second bound (the dual step drops the first)
+DEPENDENT_STATES = {4: [[-1.0, -0.9], [1.2, 0.3], [1.4, 0.3], [1.4, 0.6], [1.6, 0.6], [1.6, 0.9],
+                        [1.6, 1.2]],
+                    3: [[1.4, -0.7], [1.45, -0.6], [1.5, -0.7]]}
 
 
 def _model():
@@ -54,8 +57,8 @@ def _model():
                        state_units=("m", "m/s"), input_units=("N",))
 
 
-def _qp(Q=(5.0, 1.0), R=0.3):
-    return problem.build(_model(), problem.make_basis(4, 3.0), np.diag(Q), [[R]])
+def _qp(Q=(5.0, 1.0), R=0.3, s=4):
+    return problem.build(_model(), problem.make_basis(s, 3.0), np.diag(Q), [[R]])
 
 
 def _solver(monkeypatch, qp, path, **kw):
@@ -170,17 +173,19 @@ def _promises(qp, r, d, solver):
 
 
 @pytest.mark.parametrize("path", PATHS)
-def test_dependent_bound_takes_the_dual_step_to_the_kkt_point(monkeypatch, path):
-    qp = _qp()
+@pytest.mark.parametrize("s_basis", [4, 3])
+def test_dependent_bound_takes_the_dual_step_to_the_kkt_point(monkeypatch, path, s_basis):
+    qp = _qp(s=s_basis)
+    dof = qp.Aeq.shape[1] - qp.Aeq.shape[0]    # m s - n
     ref = gfdg.GFDGSolver(qp, backend="numpy")
     events = _dependent_counter(monkeypatch, path)
     s = _solver(monkeypatch, qp, path)
-    for x0 in DEPENDENT_STATES:
+    for x0 in DEPENDENT_STATES[s_basis]:
         d = problem.stage_data(qp, np.array(x0))
         status, ex_c, w_c, y_c = _cvxpy(qp, d)
         assert status == "optimal"
         ex, w, y, fixed = _exact_kkt(qp, d, w_c)
-        assert fixed.size == 2          # two degrees of freedom: a third bound is dependent
+        assert fixed.size == dof        # as many active bounds as degrees of freedom
         n0 = None if events is None else len(events)
         r = s.solve(d)
         if events is not None:
@@ -230,6 +235,43 @@ def test_infeasible_exactly_when_the_constraints_have_no_point(monkeypatch, path
     if events is not None:
         # certificates right away and after a pure dual step that dropped a bound
         assert kinds == {1, 2}
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_no_freedom_left_unique_point_or_certificate_at_the_first_bound(monkeypatch, path):
+    """s = 2: m s = n, A_eq is square and (6)-(7) fix z. The solution is that z when its w' lies
+    in the box (no bound active, y from stationarity H z + A_eq^T y = 0), and otherwise (28) has
+    no solution: the first bound added is dependent on the equalities alone, and the
+    certificate comes after the unconstrained solve and that one attempt (2 iterations)."""
+    qp = _qp(s=2)
+    assert qp.Aeq.shape[0] == qp.Aeq.shape[1]
+    events = _dependent_counter(monkeypatch, path)
+    s = _solver(monkeypatch, qp, path)
+    nx = qp.n * qp.s
+    H = np.zeros((qp.Aeq.shape[1],) * 2)
+    H[:nx, :nx] = qp.Hx
+    H[nx:, nx:] = np.diag(qp.hw)
+    n_opt = n_inf = 0
+    for x0 in [[a, v] for a in np.linspace(-0.5, 0.5, 5) for v in np.linspace(-1.0, 1.0, 5)]:
+        d = problem.stage_data(qp, np.array(x0))
+        z = np.linalg.solve(qp.Aeq, _b(d))
+        inside = np.all(z[nx:] >= d.lb) and np.all(z[nx:] <= d.ub)
+        n0 = None if events is None else len(events)
+        r = s.solve(d)
+        _promises(qp, r, d, s)
+        if inside:
+            n_opt += 1
+            assert r.status == "optimal"
+            np.testing.assert_allclose(_w(qp, r, d), z[nx:], atol=1e-9)
+            np.testing.assert_allclose(r.eta_x - d.eta_x_ref, z[:nx], atol=1e-9)
+            y = np.linalg.solve(qp.Aeq.T, -H @ z)
+            np.testing.assert_allclose(r.dual, y, atol=1e-8 * max(1.0, np.abs(y).max()))
+        else:
+            n_inf += 1
+            assert r.status == "infeasible" and r.iterations == 2
+            if events is not None:
+                assert events[n0:] == [1]
+    assert n_opt >= 1 and n_inf >= 10
 
 
 @pytest.mark.parametrize("path", PATHS)
@@ -359,18 +401,55 @@ def test_budget_cut_active_set_returns_the_eqp_of_its_working_set(monkeypatch, p
 
 
 @pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("max_as", [0, None])
 @pytest.mark.parametrize("scale", [1e306, 1e307, 1e308])
-def test_overflow_keeps_the_box_and_the_status(monkeypatch, path, scale):
-    """Finite but huge data (b of 1e306-1e308) and the plain gradient phase: the products
-    overflow. Whatever happens, w' is in the box, u0 is clipped, eta_u is finite, and the status
-    is not "optimal" (the bounds are O(1), so (28) has no solution)."""
+def test_overflow_keeps_the_box_and_the_status(monkeypatch, request, path, max_as, scale):
+    """Finite but huge data (b of 1e306-1e308), with the plain gradient phase alone and with the
+    active-set phase: the products overflow. Whatever happens, no exception, w' is in the box,
+    u0 is clipped, eta_u is finite, and the status is not "optimal" (the bounds are O(1), so
+    (28) has no solution)."""
+    if path != "numpy" and max_as is None and scale == 1e308:
+        # found in the fourth round (docs/testing.md): the loop kernel certifies "infeasible"
+        # and skips the GFDG phase, whose non-finite fallback is the only one it has, so w' is
+        # returned as NaN (the numpy kernel's fallback is outside that phase); not changed here
+        request.applymarker(pytest.mark.xfail(strict=True, reason="loop kernel: NaN w' after an "
+                                              "overflow when the active-set phase certifies infeasibility"))
     qp = _qp()
-    s = _solver(monkeypatch, qp, path, max_active_set=0, max_iter=50)
+    s = _solver(monkeypatch, qp, path, max_active_set=max_as, max_iter=50)
     for x0 in ([0.3, -0.2], [1.0, 1.0], [-1.0, 0.5]):
         d = problem.stage_data(qp, np.array(x0))
-        d2 = problem.StageData(d.b_dyn, d.b_0 * scale, d.lb, d.ub, d.eta_x_ref, d.eta_u_ref)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            r = s.solve(d2)
-        assert r.status != "optimal"
-        _promises(qp, r, d2, s)
+        for d2 in (problem.StageData(d.b_dyn, d.b_0 * scale, d.lb, d.ub, d.eta_x_ref, d.eta_u_ref),
+                   problem.StageData(d.b_dyn * scale, d.b_0 * scale, d.lb, d.ub, d.eta_x_ref,
+                                     d.eta_u_ref)):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                r = s.solve(d2)
+            assert r.status != "optimal"
+            _promises(qp, r, d2, s)
+
+
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("x_dir", [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.5]])
+def test_a_bound_violated_by_1e7_of_its_range_is_made_active(monkeypatch, path, x_dir):
+    """The state scaled so that the unconstrained solution passes one bound by 1e-7 of the box
+    (above the active-set threshold 1e-3 tol, below tol): the result is the KKT point with that
+    bound active (solved here), not the clipped unconstrained point, which differs by ~1e-7."""
+    qp = _qp()
+    s = _solver(monkeypatch, qp, path)
+    d1 = problem.stage_data(qp, np.array(x_dir))
+    _, w1, _, _ = _eqp(qp, d1, [], np.zeros(0))     # linear in x0 (no references)
+    ratio = np.maximum(w1 / d1.ub, w1 / d1.lb)
+    j = int(np.argmax(ratio))
+    bound = d1.ub[j] if w1[j] > 0 else d1.lb[j]
+    alpha = (bound + np.sign(bound) * 1e-7 * (d1.ub[j] - d1.lb[j])) / w1[j]
+    d = problem.stage_data(qp, alpha * np.array(x_dir))
+    ex0, w0, _, _ = _eqp(qp, d, [], np.zeros(0))
+    assert np.sum((w0 > d.ub) | (w0 < d.lb)) == 1
+    ex, w, y, nu = _eqp(qp, d, [j], np.array([bound]))
+    assert np.all(w >= d.lb) and np.all(w <= d.ub) and nu[0] * np.sign(bound) >= 0
+    r = s.solve(d)
+    assert r.status == "optimal" and r.iterations == 2   # the unconstrained solve, one addition
+    np.testing.assert_allclose(_w(qp, r, d), w, atol=1e-12)
+    np.testing.assert_allclose(r.eta_x - d.eta_x_ref, ex, atol=1e-12)
+    np.testing.assert_allclose(r.dual, y, atol=1e-11)
+    assert np.max(np.abs(np.clip(w0, d.lb, d.ub) - w)) > 1e-9   # clipping would be seen
