@@ -333,10 +333,49 @@ def test_refinement_passes_bring_the_residual_below_tol(monkeypatch, path, x0, t
     nx = qp.n * qp.s
     z = np.concatenate((r.eta_x - d.eta_x_ref, _w(qp, r, d)))
     assert np.max(np.abs(qp.Aeq @ z - _b(d))) <= 10 * tol * bnorm
+    _refined_is_the_kkt_point(qp, d, r)
+
+
+def _refined_is_the_kkt_point(qp, d, r):
+    """The refined point against the KKT point solved here: without refinement its dual is off
+    by ~1e-7 relative and w' by ~1e-6 on this problem; refined, by ~1e-13 and ~1e-14."""
     status, ex_c, w_c, y_c = _cvxpy(qp, d)
     ex, w, y, fixed = _exact_kkt(qp, d, w_c)
-    np.testing.assert_allclose(z[nx:], w, atol=1e-6)
-    np.testing.assert_allclose(r.dual, y, rtol=1e-4, atol=1e-6 * np.abs(y).max())
+    np.testing.assert_allclose(_w(qp, r, d), w, atol=1e-10)
+    np.testing.assert_allclose(r.eta_x - d.eta_x_ref, ex, atol=1e-10 * max(1.0, np.abs(ex).max()))
+    np.testing.assert_allclose(r.dual, y, atol=1e-11 * np.abs(y).max())
+
+
+@pytest.mark.parametrize("path", [p for p in PATHS if p != "numba"])
+def test_refinement_with_a_dense_state_weight(monkeypatch, path):
+    """The same with a non-diagonal Q (the cost of each pass through the dense H_x)."""
+    qp = problem.build(_model(), problem.make_basis(4, 3.0), np.array([[1e6, 1.0], [1.0, 1e-4]]),
+                       [[1e-5]])
+    seen = []
+    final_code = gfdg._final_code
+
+    def rec(code, res, gap, f, tol_, bnorm):
+        out = final_code(code, res, gap, f, tol_, bnorm)
+        seen.append((res, f, out))
+        return out
+    monkeypatch.setattr(gfdg, "_final_code", rec)
+    s = _solver(monkeypatch, qp, path, tol=1e-13)
+    assert not s._hx_is_diag
+    n_refined = 0
+    for x0 in ([-0.5, -0.5], [0.8, 0.3], [0.2, -0.1]):
+        seen.clear()
+        d = problem.stage_data(qp, np.array(x0))
+        r = s.solve(d)
+        if len(seen) < 3:
+            continue
+        n_refined += 1
+        assert r.status == "optimal"
+        ex = r.eta_x - d.eta_x_ref
+        w = _w(qp, r, d)
+        f = 0.5 * (ex @ qp.Hx @ ex + w @ (qp.hw * w))
+        np.testing.assert_allclose(seen[-1][1], f, rtol=1e-9)   # the cost with the dense H_x
+        _refined_is_the_kkt_point(qp, d, r)
+    assert n_refined >= 1
 
 
 @pytest.mark.parametrize("path", [p for p in PATHS if p != "numba"])
