@@ -275,9 +275,9 @@ def test_no_freedom_left_unique_point_or_certificate_at_the_first_bound(monkeypa
 
 
 @pytest.mark.parametrize("path", PATHS)
-def test_certificate_of_a_bound_dependent_on_the_equalities_alone(monkeypatch, path):
-    """A box so narrow at one sampling instant that no eta_u' meets it with the dynamics: the
-    first added bound already fails (working set empty after removing it)."""
+def test_certificate_for_a_box_narrowed_off_the_feasible_set(monkeypatch, path):
+    """Boxes of width 1e-3 at three instants around a value the 2-D feasible set of w' does not
+    reach: the LP finds no point, and the certificate comes from a dependent bound."""
     qp = _qp()
     events = _dependent_counter(monkeypatch, path)
     s = _solver(monkeypatch, qp, path)
