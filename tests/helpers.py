@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from lmpc_cli.config import load_config, write_config_variant
+from lmpc_cli.models import LinearModel
 from lmpc_cli.vehicles.flying_platform import PAPER_Q, PAPER_R
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,3 +31,23 @@ def circle_variant(tmp_dir: Path, period: float, lead_in: float, lead_out: float
     return load_config(write_config(tmp_dir, CONFIGS / "circle.yaml",
                                     trajectory={"kind": "circle", "diameter": 0.2, "period": period,
                                                 "lead_in": lead_in, "lead_out": lead_out}))
+
+
+#: the helpers of GFDG's loop kernel (lmpc_cli.solvers.gfdg): the tests that run the kernel as
+#: plain Python (what mutation testing reaches) put their ``py_func`` in place of each
+GFDG_LOOP_HELPERS = ("_mvT", "_chol_rows", "_cho_solve_inplace", "_back_solve_inplace", "_u_of_q", "_recon",
+                     "_check", "_eqp_loops")
+
+
+def two_state_model(m: int = 1) -> LinearModel:
+    """The GFDG tests' small model: a damped oscillator p'' = -2 p - 0.5 p' + f (m = 1, f in
+    [-1, 1.5] N) or with a second input g in [-0.5, 0.5] N (m = 2); G = I_2."""
+    A = np.array([[0.0, 1.0], [-2.0, -0.5]])
+    if m == 1:
+        B, lo, hi = np.array([[0.0], [1.0]]), [-1.0], [1.5]
+    else:
+        B, lo, hi = np.array([[0.0, 0.5], [1.0, 0.2]]), [-1.0, -0.5], [1.5, 0.5]
+    return LinearModel(A=A, B=B, G=np.eye(2), u_min=np.array(lo), u_max=np.array(hi),
+                       u_hover=np.zeros(m), state_names=("p", "v"),
+                       input_names=("f", "g")[:m], state_units=("m", "m/s"),
+                       input_units=("N", "N")[:m])

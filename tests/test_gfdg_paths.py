@@ -33,11 +33,9 @@ import pytest
 from scipy.optimize import linprog
 
 from lmpc_cli import problem
-from lmpc_cli.models import LinearModel
 from lmpc_cli.solvers import gfdg
+from tests.helpers import GFDG_LOOP_HELPERS, two_state_model
 
-_HELPERS = ("_mvT", "_chol_rows", "_cho_solve_inplace", "_back_solve_inplace", "_u_of_q", "_recon",
-            "_check", "_eqp_loops")
 PATHS = ["numpy", "loops"] + (["numba"] if gfdg.HAVE_NUMBA else [])
 
 #: per basis size s, states whose solution (m s - n active bounds) is reached through a bound
@@ -49,16 +47,8 @@ DEPENDENT_STATES = {4: [[-1.0, -0.9], [1.2, 0.3], [1.4, 0.3], [1.4, 0.6], [1.6, 
                     3: [[1.4, -0.7], [1.45, -0.6], [1.5, -0.7]]}
 
 
-def _model():
-    A = np.array([[0.0, 1.0], [-2.0, -0.5]])
-    B = np.array([[0.0], [1.0]])
-    return LinearModel(A=A, B=B, G=np.eye(2), u_min=np.array([-1.0]), u_max=np.array([1.5]),
-                       u_hover=np.zeros(1), state_names=("p", "v"), input_names=("f",),
-                       state_units=("m", "m/s"), input_units=("N",))
-
-
 def _qp(Q=(5.0, 1.0), R=0.3, s=4):
-    return problem.build(_model(), problem.make_basis(s, 3.0), np.diag(Q), [[R]])
+    return problem.build(two_state_model(), problem.make_basis(s, 3.0), np.diag(Q), [[R]])
 
 
 def _solver(monkeypatch, qp, path, **kw):
@@ -67,7 +57,7 @@ def _solver(monkeypatch, qp, path, **kw):
         return gfdg.GFDGSolver(qp, backend="numba", **kw)
     s = gfdg.GFDGSolver(qp, backend="numpy", **kw)
     if path == "loops":
-        for name in _HELPERS:
+        for name in GFDG_LOOP_HELPERS:
             f = getattr(gfdg, name)
             monkeypatch.setattr(gfdg, name, getattr(f, "py_func", f))
         monkeypatch.setattr(gfdg, "_solve_compiled",
@@ -349,7 +339,7 @@ def _refined_is_the_kkt_point(qp, d, r):
 @pytest.mark.parametrize("path", [p for p in PATHS if p != "numba"])
 def test_refinement_with_a_dense_state_weight(monkeypatch, path):
     """The same with a non-diagonal Q (the cost of each pass through the dense H_x)."""
-    qp = problem.build(_model(), problem.make_basis(4, 3.0), np.array([[1e6, 1.0], [1.0, 1e-4]]),
+    qp = problem.build(two_state_model(), problem.make_basis(4, 3.0), np.array([[1e6, 1.0], [1.0, 1e-4]]),
                        [[1e-5]])
     seen = []
     final_code = gfdg._final_code

@@ -18,25 +18,15 @@ from lmpc_cli import problem
 from lmpc_cli.errors import ConfigError, RunTimeFailure
 from lmpc_cli.models import LinearModel
 from lmpc_cli.solvers import gfdg
-
-_HELPERS = ("_mvT", "_chol_rows", "_cho_solve_inplace", "_back_solve_inplace", "_u_of_q", "_recon",
-            "_check", "_eqp_loops")
-
-
-def _model():
-    A = np.array([[0.0, 1.0], [-2.0, -0.5]])
-    B = np.array([[0.0], [1.0]])
-    return LinearModel(A=A, B=B, G=np.eye(2), u_min=np.array([-1.0]), u_max=np.array([1.5]),
-                       u_hover=np.zeros(1), state_names=("p", "v"), input_names=("f",),
-                       state_units=("m", "m/s"), input_units=("N",))
+from tests.helpers import GFDG_LOOP_HELPERS, two_state_model
 
 
 @pytest.fixture
 def solvers(monkeypatch):
-    qp = problem.build(_model(), problem.make_basis(4, 3.0), np.diag([5.0, 1.0]), [[0.3]])
+    qp = problem.build(two_state_model(), problem.make_basis(4, 3.0), np.diag([5.0, 1.0]), [[0.3]])
     ref = gfdg.GFDGSolver(qp, backend="numpy")
     loops = gfdg.GFDGSolver(qp, backend="numpy")
-    for name in _HELPERS:
+    for name in GFDG_LOOP_HELPERS:
         f = getattr(gfdg, name)
         monkeypatch.setattr(gfdg, name, getattr(f, "py_func", f))
     monkeypatch.setattr(gfdg, "_solve_compiled", getattr(gfdg._solve_loops, "py_func", gfdg._solve_loops))
@@ -129,7 +119,7 @@ def _cargs(s):
 @pytest.mark.parametrize("max_iter", [1, 2, 2000])
 def test_loop_kernel_reports_its_own_residual_gap_and_cost(solvers, Q, max_iter):
     """The kernel's (res, gap, f, bnorm) are those of the point it returns, recomputed here."""
-    qp = problem.build(_model(), problem.make_basis(4, 3.0), Q, [[0.3]])
+    qp = problem.build(two_state_model(), problem.make_basis(4, 3.0), Q, [[0.3]])
     s = gfdg.GFDGSolver(qp, backend="numpy", max_iter=max_iter)
     assert s._hx_is_diag == (Q[0, 1] == 0)
     loops = getattr(gfdg._solve_loops, "py_func", gfdg._solve_loops)
@@ -332,7 +322,7 @@ def test_compile_for_warms_up_with_the_solve_signature(monkeypatch):
     """_compile_for calls the compiled kernel once per solver with arguments of the types of a
     real solve (float64 vectors of the problem's sizes, a bool, the constant arguments), and
     disables nothing (no module-wide state: a second solver warms up again)."""
-    qp = problem.build(_model(), problem.make_basis(4, 3.0), np.diag([5.0, 1.0]), [[0.3]])
+    qp = problem.build(two_state_model(), problem.make_basis(4, 3.0), np.diag([5.0, 1.0]), [[0.3]])
     s = _loops_solver(qp)
     calls = []
 
@@ -483,7 +473,7 @@ def test_shift_warm_against_its_formula_for_two_sampling_times():
 
     from lmpc_cli import basis
 
-    qp = problem.build(_model(), problem.make_basis(4, 3.0), np.array([[5.0, 1.5], [1.5, 1.0]]), [[0.3]])
+    qp = problem.build(two_state_model(), problem.make_basis(4, 3.0), np.array([[5.0, 1.5], [1.5, 1.0]]), [[0.3]])
     s = gfdg.GFDGSolver(qp, backend="numpy", warm="shift")
     H = scipy.linalg.block_diag(qp.Hx, np.diag(qp.hw))
     Hi = np.linalg.inv(H)

@@ -17,29 +17,14 @@ import pytest
 
 from lmpc_cli import problem
 from lmpc_cli.errors import ConfigError
-from lmpc_cli.models import LinearModel
 from lmpc_cli.solvers import gfdg
-
-_HELPERS = ("_mvT", "_chol_rows", "_cho_solve_inplace", "_back_solve_inplace", "_u_of_q", "_recon",
-            "_check", "_eqp_loops")
-
-
-def _model(m=1):
-    A = np.array([[0.0, 1.0], [-2.0, -0.5]])
-    if m == 1:
-        B, lo, hi = np.array([[0.0], [1.0]]), [-1.0], [1.5]
-    else:
-        B, lo, hi = np.array([[0.0, 0.5], [1.0, 0.2]]), [-1.0, -0.5], [1.5, 0.5]
-    return LinearModel(A=A, B=B, G=np.eye(2), u_min=np.array(lo), u_max=np.array(hi),
-                       u_hover=np.zeros(m), state_names=("p", "v"),
-                       input_names=("f", "g")[:m], state_units=("m", "m/s"),
-                       input_units=("N", "N")[:m])
+from tests.helpers import GFDG_LOOP_HELPERS, two_state_model
 
 
 def _qp(m=1):
     if m == 1:
-        return problem.build(_model(), problem.make_basis(4, 3.0), np.diag([5.0, 1.0]), [[0.3]])
-    return problem.build(_model(2), problem.make_basis(3, 3.0), np.diag([5.0, 1.0]),
+        return problem.build(two_state_model(), problem.make_basis(4, 3.0), np.diag([5.0, 1.0]), [[0.3]])
+    return problem.build(two_state_model(2), problem.make_basis(3, 3.0), np.diag([5.0, 1.0]),
                          np.diag([0.3, 0.4]))
 
 
@@ -47,7 +32,7 @@ def _pair(monkeypatch, qp, **kw):
     """A numpy-kernel solver and a loop-kernel (plain Python) solver with the same options."""
     ref = gfdg.GFDGSolver(qp, backend="numpy", **kw)
     loops = gfdg.GFDGSolver(qp, backend="numpy", **kw)
-    for name in _HELPERS:
+    for name in GFDG_LOOP_HELPERS:
         f = getattr(gfdg, name)
         monkeypatch.setattr(gfdg, name, getattr(f, "py_func", f))
     monkeypatch.setattr(gfdg, "_solve_compiled",
@@ -64,8 +49,6 @@ def _data(qp, x0, rng):
     exr = -np.linalg.solve(qp.A_x, qp.B_u @ eur)
     ev = 0.05 * rng.standard_normal(qp.G_v.shape[1])
     return problem.stage_data(qp, np.asarray(x0, float), eta_x_ref=exr, eta_u_ref=eur, eta_v=ev)
-
-
 
 
 def _check_kkt(sol, r, d, tol=1e-6):
@@ -215,17 +198,17 @@ def test_constructor_options_and_messages():
     else:
         assert gfdg.GFDGSolver(qp, backend="numba").backend == "numba"
     head = "solver gfdg needs a diagonal input Hessian in w, but "
-    qpe = problem.build(_model(), problem.make_basis(4, 3.0, [0.0, 0.1, 0.2, 0.5]), np.eye(2), [[1.0]])
+    qpe = problem.build(two_state_model(), problem.make_basis(4, 3.0, [0.0, 0.1, 0.2, 0.5]), np.eye(2), [[1.0]])
     with pytest.raises(ConfigError, match="^" + re.escape(
             head + "explicit constraint instants make the input Hessian in w non-diagonal; "
             "use solver 'cvxpy'") + "$"):
         gfdg.GFDGSolver(qpe)
-    qpd = problem.build(_model(2), problem.make_basis(3, 3.0), np.diag([5.0, 1.0]),
+    qpd = problem.build(two_state_model(2), problem.make_basis(3, 3.0), np.diag([5.0, 1.0]),
                         [[0.3, 0.1], [0.1, 0.4]])
     with pytest.raises(ConfigError, match="^" + re.escape(
             head + "a non-diagonal R makes the input Hessian in w non-diagonal; use solver 'cvxpy'") + "$"):
         gfdg.GFDGSolver(qpd)
-    qpf = problem.build(_model(), problem.make_basis(4, 3.0, [0.0, 0.3]), np.eye(2), [[1.0]])
+    qpf = problem.build(two_state_model(), problem.make_basis(4, 3.0, [0.0, 0.3]), np.eye(2), [[1.0]])
     with pytest.raises(ConfigError, match="^" + re.escape(
             head + "there are 2 constraint instants for s = 4; use solver 'cvxpy'") + "$"):
         gfdg.GFDGSolver(qpf)
