@@ -123,8 +123,11 @@ def _two_additions(qp, d):
     return j1, j2, tau, w1[j2] + tau * (t2 - w1[j2])
 
 
-#: states whose second addition is a partial step (found on a grid with _two_additions)
-PARTIAL_STATES = [[-2.0, -0.9], [-1.8, -0.3], [-1.6, 0.0], [-1.4, -0.6]]
+#: states whose second addition is a partial step (found on a grid with _two_additions); in
+#: the last two the first bound's multiplier before the step is below 1 in w' units
+#: (|nu| / h_w = 0.32 and 0.38), where the ratio max(m0, 0) / (m0 - m1) differs from
+#: max(m0, 1) / (m0 - m1)
+PARTIAL_STATES = [[-2.0, -0.9], [-1.8, -0.3], [-1.6, 0.0], [-1.4, -0.6], [1.2, -0.5], [-0.8, -0.1]]
 
 
 @pytest.mark.parametrize("path", PATHS)
