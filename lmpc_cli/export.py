@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import frames
 from .artifacts import FLIGHT, LEARNED, PLAN, check_output, read_flight, read_learned, read_plan, schema_of
 from .errors import ConfigError
 
@@ -91,12 +92,10 @@ POSE_SCHEMA = {
 }
 
 
-def _quaternion(roll: float, pitch: float, yaw: float) -> dict:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return {"x": sr * cp * cy - cr * sp * sy, "y": cr * sp * cy + sr * cp * sy,
-            "z": cr * cp * sy - sr * sp * cy, "w": cr * cp * cy + sr * sp * sy}
+def _orientation(roll: float, pitch: float, yaw: float) -> dict:
+    """Foxglove's ``{x, y, z, w}`` of the attitude's quaternion (:func:`lmpc_cli.frames.euler_to_quaternion`)."""
+    w, qx, qy, qz = frames.euler_to_quaternion(roll, pitch, yaw).tolist()
+    return {"x": qx, "y": qy, "z": qz, "w": w}
 
 
 def channels(path: str | Path) -> list[tuple[str, dict, list[tuple[float, dict]]]]:
@@ -130,7 +129,7 @@ def _poses(topic, t, x, names):
             continue
         ang = [float(x[k, i]) if i is not None and np.isfinite(x[k, i]) else 0.0 for i in ia]
         msgs.append((float(t[k]), {"timestamp": _stamp(t[k]), "frame_id": "world", "pose": {
-            "position": dict(zip("xyz", (float(v) for v in x[k, ip]))), "orientation": _quaternion(*ang)}}))
+            "position": dict(zip("xyz", (float(v) for v in x[k, ip]))), "orientation": _orientation(*ang)}}))
     return topic, POSE_SCHEMA, msgs
 
 

@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("pymavlink")
 
-from lmpc_cli import sitl_mavlink  # noqa: E402
+from lmpc_cli import frames, sitl_mavlink  # noqa: E402
 from lmpc_cli.artifacts import read_plan, sha256, write_flight, read_flight  # noqa: E402
 from lmpc_cli.config import load_config  # noqa: E402
 from lmpc_cli.errors import ConfigError  # noqa: E402
@@ -21,7 +21,7 @@ from lmpc_cli.flight import FlyOptions  # noqa: E402
 from lmpc_cli.mavlink_flight import fly_mavlink  # noqa: E402
 from lmpc_cli.metrics import tracking_errors  # noqa: E402
 from lmpc_cli.plants import mavlink as mv  # noqa: E402
-from lmpc_cli.vehicles.px4_quadrotor import rotation  # noqa: E402
+from lmpc_cli.frames import rotation  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "px4_quadrotor.yaml"
 VEH = ("127.0.0.1", 14580)
@@ -77,16 +77,16 @@ def test_known_rotations_each_way():
     np.testing.assert_allclose(q, [math.cos(math.pi / 4), 0, 0, -math.sin(math.pi / 4)], atol=1e-15)
     np.testing.assert_allclose(mv.attitude_from_ned(q), (0.0, 0.0, math.pi / 2), atol=1e-12)
     # pitch +0.1 (nose down, thrust to +x) is FRD pitch -0.1 (nose down); roll keeps its sign
-    np.testing.assert_allclose(mv.quaternion_to_euler(mv.attitude_to_ned(0.2, 0.1, 0.0)), (0.2, -0.1, 0.0),
+    np.testing.assert_allclose(frames.quaternion_to_euler(mv.attitude_to_ned(0.2, 0.1, 0.0)), (0.2, -0.1, 0.0),
                                atol=1e-12)
     # the thrust axis: package pitch +0.1 tilts body up toward +x = North; in NED body z (down)
     # points toward -North: R_ned @ (0, 0, -1) has a +North component
-    R = mv.quaternion_to_matrix(mv.attitude_to_ned(0.0, 0.1, 0.0))
+    R = frames.quaternion_to_matrix(mv.attitude_to_ned(0.0, 0.1, 0.0))
     assert (R @ [0, 0, -1.0])[0] == pytest.approx(math.sin(0.1))
     rng = np.random.default_rng(0)
     for _ in range(20):
         a = rng.uniform([-1, -1, -3], [1, 1, 3])
-        Rn = mv.quaternion_to_matrix(mv.attitude_to_ned(*a))
+        Rn = frames.quaternion_to_matrix(mv.attitude_to_ned(*a))
         np.testing.assert_allclose(Rn, mv.P @ rotation(*a) @ mv.P, atol=1e-12)
         np.testing.assert_allclose(mv.attitude_from_ned(mv.attitude_to_ned(*a)), a, atol=1e-12)
 

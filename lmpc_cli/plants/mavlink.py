@@ -192,31 +192,6 @@ def autopilot(name: str, option: str = "--autopilot") -> Autopilot:
 
 # ----------------------------------------------------------------------------- frames
 
-def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-
-
-def quaternion_to_euler(q) -> tuple[float, float, float]:
-    """ZYX Euler angles (roll, pitch, yaw) of the unit quaternion (w, x, y, z) (normalized here)."""
-    w, x, y, z = np.asarray(q, dtype=float) / max(np.linalg.norm(q), 1e-300)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def quaternion_to_matrix(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=float) / max(np.linalg.norm(q), 1e-300)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
 def vector_to_ned(v) -> np.ndarray:
     """A world vector (position, velocity; package frame) in NED; also FLU -> FRD body vectors."""
     return P @ np.asarray(v, dtype=float)
@@ -227,12 +202,12 @@ vector_from_ned = vector_to_ned  # P is its own inverse
 
 def attitude_to_ned(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """The quaternion (w, x, y, z) NED <- FRD of the package's attitude (roll, pitch, yaw)."""
-    return euler_to_quaternion(roll, -pitch, -yaw)
+    return frames.euler_to_quaternion(roll, -pitch, -yaw)
 
 
 def attitude_from_ned(q) -> tuple[float, float, float]:
     """The package's (roll, pitch, yaw) of a quaternion (w, x, y, z) NED <- FRD."""
-    r, p, y = quaternion_to_euler(q)
+    r, p, y = frames.quaternion_to_euler(q)
     return r, -p, -y
 
 
@@ -263,7 +238,7 @@ def state_from_ned(p_ned, v_ned, q, yaw_near: float = 0.0, velocity_frame: int =
     or body FRD) and a quaternion NED<-FRD; yaw unwrapped next to ``yaw_near``."""
     v = np.asarray(v_ned, dtype=float)
     if velocity_frame == MAV_FRAME_BODY_FRD:
-        v = quaternion_to_matrix(q) @ v
+        v = frames.quaternion_to_matrix(q) @ v
     roll, pitch, yaw = attitude_from_ned(q)
     return np.concatenate([vector_from_ned(p_ned), vector_from_ned(v), [roll, pitch, unwrap(yaw, yaw_near)]])
 
@@ -336,7 +311,7 @@ class Codec:
         p, v, q = state_to_ned(x)
         frame = MAV_FRAME_BODY_FRD if body_velocity else MAV_FRAME_LOCAL_NED
         if body_velocity:
-            v = quaternion_to_matrix(q).T @ v
+            v = frames.quaternion_to_matrix(q).T @ v
         nan21 = [math.nan] * 21
         return self.pack(m.MAVLink_odometry_message(
             int(time_usec), MAV_FRAME_LOCAL_NED, frame, float(p[0]), float(p[1]), float(p[2]),

@@ -126,15 +126,6 @@ def linearize(p: Params) -> LinearModel:
                       state_units=list(STATE_UNITS), input_units=list(INPUT_UNITS), name="px4_quadrotor")
 
 
-def rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll), body -> world (:mod:`lmpc_cli.frames`)."""
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), \
-        math.cos(yaw), math.sin(yaw)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """The ``simulation`` section: the *true* vehicle (SI units).
@@ -193,7 +184,7 @@ class Simulator(StatePlant):
     def _rhs(self, s: np.ndarray, u: np.ndarray, a_t: float) -> np.ndarray:
         c = self.cfg
         v, roll, pitch, yaw, r = s[3:6], s[6], s[7], s[8], s[9]
-        acc = rotation(roll, pitch, yaw)[:, 2] * a_t - np.array([0.0, 0.0, G]) \
+        acc = frames.rotation(roll, pitch, yaw)[:, 2] * a_t - np.array([0.0, 0.0, G]) \
             - self._drag_lin * v - c.drag_quadratic * np.linalg.norm(v) * v + self._wind
         return np.concatenate([v, acc, [(c.gain_roll * u[0] - roll) / c.tau_roll,
                                         (c.gain_pitch * u[1] - pitch) / c.tau_pitch,

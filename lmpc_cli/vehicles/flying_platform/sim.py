@@ -57,6 +57,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ... import frames
 from ...errors import ConfigError, LmpcError, RunTimeFailure
 from ...validate import as_array, check_keys, nonnegative, positive
 from .params import FPParams, fields_equal, hover_input, wrench_matrix
@@ -378,14 +379,6 @@ def _cross(a, b) -> np.ndarray:
 _COS_PITCH_MAX = math.cos(math.radians(85.0))
 
 
-def _rot(ph: float, th: float, ps: float) -> np.ndarray:
-    sf, cf, st, ct, sp, cp = (math.sin(ph), math.cos(ph), math.sin(th), math.cos(th),
-                              math.sin(ps), math.cos(ps))
-    return np.array([[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-                     [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-                     [-st, ct * sf, ct * cf]])
-
-
 # ---------------------------------------------------------------------------
 # the simulator
 # ---------------------------------------------------------------------------
@@ -441,7 +434,7 @@ class Simulator:
             raise LmpcError(f"expected x0 of shape (12,), got {x0.shape}")
         if not np.all(np.isfinite(x0)):
             raise LmpcError("x0: contains NaN or infinite values")
-        R = _rot(*x0[6:9])
+        R = frames.rotation(*x0[6:9])
         w = x0[9:12]
         s = x0.copy()
         s[0:3] = x0[0:3] + R @ self._c
@@ -461,7 +454,7 @@ class Simulator:
         """(12,) true state of the reference point (see module docstring), SI units."""
         out = np.array(self._s)
         if self._has_c:
-            R = _rot(*self._s[6:9])
+            R = frames.rotation(*self._s[6:9])
             out[0:3] -= R @ self._c
             out[3:6] -= R @ _cross(self._s[9:12], self._c)
         return out
