@@ -50,6 +50,7 @@ from .models import discretize
 from .plants import mavlink as mv
 from .plants.link import restore_priority, set_realtime_priority
 from .realtime import link_figures, loop_figures, next_tick, take_state, tick_phase
+from .validate import nonnegative, positive
 
 COMMAND_TRIES = 3
 SAFE_MODE_REPEAT = 3
@@ -118,14 +119,10 @@ def check_options(safe_mode: str, start_tolerance_m: float, prestream_s: float |
     ap = mv.autopilot(autopilot)
     if safe_mode not in mv.SAFE_MODES:
         raise ConfigError(f"--safe-mode: expected one of {', '.join(mv.SAFE_MODES)}, got {safe_mode!r}")
-    for name, v, lo, hi in (("--start-tolerance", start_tolerance_m, 0.0, 100.0),
-                            ("--pre-stream", prestream_s, 0.0, 60.0)):
-        if v is None and name == "--pre-stream":
-            continue
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi \
-                or (name == "--start-tolerance" and v <= 0):
-            bound = "in (0, 100] m" if name == "--start-tolerance" else "in [0, 60] s"
-            raise ConfigError(f"{name}: expected a number {bound}, got {v!r}")
+    if positive(start_tolerance_m, "--start-tolerance") > 100.0:
+        raise ConfigError(f"--start-tolerance: expected a number in (0, 100] m, got {start_tolerance_m!r}")
+    if prestream_s is not None and nonnegative(prestream_s, "--pre-stream") > 60.0:
+        raise ConfigError(f"--pre-stream: expected a number in [0, 60] s, got {prestream_s!r}")
     return ap
 
 

@@ -641,6 +641,8 @@ def test_mavlink_options_one_line_errors():
     from lmpc_cli.mavlink_flight import check_options
     for kw, opt in ((dict(safe_mode="rtl"), "--safe-mode"), (dict(start_tolerance_m=0.0), "--start-tolerance"),
                     (dict(start_tolerance_m=math.nan), "--start-tolerance"), (dict(prestream_s=-1.0), "--pre-stream"),
+                    (dict(start_tolerance_m=101.0), "--start-tolerance"), (dict(prestream_s=61.0), "--pre-stream"),
+                    (dict(start_tolerance_m="1"), "--start-tolerance"), (dict(prestream_s=True), "--pre-stream"),
                     (dict(autopilot="apm"), "--autopilot")):
         args = dict(safe_mode="land", start_tolerance_m=0.5, prestream_s=None, autopilot="px4") | kw
         with pytest.raises(ConfigError, match=opt):
