@@ -114,8 +114,10 @@ class _Session:
         return None
 
 
-def check_options(safe_mode: str, start_tolerance_m: float, prestream_s: float | None, autopilot: str) -> mv.Autopilot:
-    """The MAVLink flight's options checked (ConfigError naming the option); the Autopilot."""
+def check_options(safe_mode: str = "land", start_tolerance_m: float = 0.5, prestream_s: float | None = None,
+                  autopilot: str = "px4") -> mv.Autopilot:
+    """The MAVLink flight's options checked (ConfigError naming the option), the defaults
+    :func:`fly_mavlink`'s; the Autopilot."""
     ap = mv.autopilot(autopilot)
     if safe_mode not in mv.SAFE_MODES:
         raise ConfigError(f"--safe-mode: expected one of {', '.join(mv.SAFE_MODES)}, got {safe_mode!r}")

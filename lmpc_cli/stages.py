@@ -231,8 +231,7 @@ def run_fly(plan_path: str | Path, out: str | Path, plant: str = "sim", controll
                 "autopilot": autopilot}
     if plant.startswith("mavlink://"):
         mav_opts = {k: v for k, v in mav_opts.items() if v is not None}
-        check_mavlink_options(mav_opts.get("safe_mode", "land"), mav_opts.get("start_tolerance_m", 0.5),
-                              mav_opts.get("prestream_s"), mav_opts.get("autopilot", "px4"))
+        check_mavlink_options(**mav_opts)  # before the plan is read
     else:
         given = {"safe_mode": "--safe-mode", "start_tolerance_m": "--start-tolerance", "prestream_s": "--pre-stream",
                  "autopilot": "--autopilot"}
