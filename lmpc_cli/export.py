@@ -161,18 +161,16 @@ def _flight_channels(fl) -> list:
         "iterations": int(fl.iterations[k]), "deadline_miss": bool(fl.deadline_miss[k]),
         "converged": bool(fl.converged[k])}) for k in range(len(t))]))
     t_end = float(t[-1]) if len(t) else 0.0
-    summary = {k: (_num(v) if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-                   else v) for k, v in sorted(fl.extra.items())
+    # the log's scalar summaries: a boolean as a boolean, a number through _num (NaN -> null)
+    summary = {k: (bool(v) if isinstance(v, (bool, np.bool_)) else _num(v)) for k, v in sorted(fl.extra.items())
                if isinstance(v, (int, float, bool, np.integer, np.floating, np.bool_))}
-    summary = {k: (bool(v) if isinstance(v, (bool, np.bool_)) else v) for k, v in summary.items()}
     out.append(("/link", {"title": "lmpc.Summary", "type": "object"},
                 [(t_end, {"timestamp": _stamp(t_end), **summary})]))
-    info = {"timestamp": _stamp(0.0), "status": fl.status, "status_reason": fl.status_reason, "plant": fl.plant,
+    t0 = float(t[0]) if len(t) else 0.0
+    info = {"timestamp": _stamp(t0), "status": fl.status, "status_reason": fl.status_reason, "plant": fl.plant,
             "controller": fl.controller, "solver": fl.solver, "seed": int(fl.seed), "trial": int(fl.trial),
             "plan_sha256": fl.plan_sha256, "config_yaml": fl.config_yaml,
             "extra": {k: v for k, v in sorted(fl.extra.items()) if isinstance(v, str)}}  # acks, link_stats (JSON)
-    t0 = float(t[0]) if len(t) else 0.0
-    info["timestamp"] = _stamp(t0)
     out.append(("/flight", {"title": "lmpc.FlightInfo", "type": "object",
                             "properties": {k: {"type": "integer" if k in ("seed", "trial") else
                                                "object" if k == "extra" else "string"}
