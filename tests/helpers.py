@@ -36,7 +36,7 @@ def circle_variant(tmp_dir: Path, period: float, lead_in: float, lead_out: float
 #: the helpers of GFDG's loop kernel (lmpc_cli.solvers.gfdg): the tests that run the kernel as
 #: plain Python (what mutation testing reaches) put their ``py_func`` in place of each
 GFDG_LOOP_HELPERS = ("_mvT", "_chol_rows", "_cho_solve_inplace", "_back_solve_inplace", "_u_of_q", "_recon",
-                     "_check", "_eqp_loops")
+                     "_check", "_eqp_loops", "_absmax", "_fallback_w")
 
 
 def two_state_model(m: int = 1) -> LinearModel:

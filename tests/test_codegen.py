@@ -275,6 +275,27 @@ def test_infeasible_status(user):
     assert int(out[0][0]) == 2
 
 
+@pytest.mark.parametrize("scale", [1e300, 1e306, 1e307, 1e308])
+def test_overflowing_state_agrees(user, scale):
+    """A state off the reference by 1e300-1e308 (finite): the stage data's products overflow
+    (inf - inf gives NaN in the solver's iterates). C and Python (the loop kernel C translates)
+    take the same path: the same status and iteration count, and u0 in the box and equal. (The
+    residuals are not compared: the two sum A_eq z - b in different orders, and near the largest
+    double one order overflows to NaN where the other does not.)"""
+    ctl = codegen.CController(user.dir, user.plan, user.cfg)
+    tr = codegen.make_tracker(user.plan, user.cfg)
+    m = user.plan.model
+    for d in ([1, 0, 0, 0, 0, 0], [1, -1, 0.5, 0, 0, 0], [0, 0, 0, 1, -1, 0]):
+        x = tr.x_ref[0] + scale * np.array(d, float)
+        with np.errstate(all="ignore"):
+            r = tr.step(0, x)
+        rc = ctl.step(0, x)
+        assert rc.status == r.status != "optimal"
+        assert rc.iterations == r.iterations
+        assert np.all(rc.u0 >= m.u_min) and np.all(rc.u0 <= m.u_max)
+        assert np.max(np.abs(rc.u0 - r.u0) / user.range) <= 1e-9
+
+
 # ----------------------------------------------------------------------------- the offset-free estimate
 
 

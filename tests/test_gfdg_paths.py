@@ -432,19 +432,18 @@ def test_budget_cut_active_set_returns_the_eqp_of_its_working_set(monkeypatch, p
 @pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("max_as", [0, None])
 @pytest.mark.parametrize("scale", [1e306, 1e307, 1e308])
-def test_overflow_keeps_the_box_and_the_status(monkeypatch, request, path, max_as, scale):
+def test_overflow_keeps_the_box_and_the_status(monkeypatch, path, max_as, scale):
     """Finite but huge data (b of 1e306-1e308), with the plain gradient phase alone and with the
     active-set phase: the products overflow. Whatever happens, no exception, w' is in the box,
     u0 is clipped, eta_u is finite, and the status is not "optimal" (the bounds are O(1), so
-    (28) has no solution)."""
-    if path != "numpy" and max_as is None and scale == 1e308:
-        # found in the fourth round (docs/testing.md): the loop kernel certifies "infeasible"
-        # and skips the GFDG phase, whose non-finite fallback is the only one it has, so w' is
-        # returned as NaN (the numpy kernel's fallback is outside that phase); not changed here
-        request.applymarker(pytest.mark.xfail(strict=True, reason="loop kernel: NaN w' after an "
-                                              "overflow when the active-set phase certifies infeasibility"))
+    (28) has no solution): "infeasible" with the active-set phase (its certificate), "max_iter"
+    without (the gradient phase cannot certify). The residual reported is ||A_eq z - b||_inf
+    recomputed here from the returned point, NaN where that is NaN (findings 1 and 2 of
+    docs/testing.md: the loop kernel returned a NaN w' after a certificate, and reported a NaN
+    residual as 0, since Python's, numba's and C's max(0.0, nan) is 0.0)."""
     qp = _qp()
     s = _solver(monkeypatch, qp, path, max_active_set=max_as, max_iter=50)
+    n_nan = 0
     for x0 in ([0.3, -0.2], [1.0, 1.0], [-1.0, 0.5]):
         d = problem.stage_data(qp, np.array(x0))
         for d2 in (problem.StageData(d.b_dyn, d.b_0 * scale, d.lb, d.ub, d.eta_x_ref, d.eta_u_ref),
@@ -453,8 +452,16 @@ def test_overflow_keeps_the_box_and_the_status(monkeypatch, request, path, max_a
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 r = s.solve(d2)
-            assert r.status != "optimal"
+            assert r.status == ("max_iter" if max_as == 0 else "infeasible")
             _promises(qp, r, d2, s)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                z = np.concatenate((r.eta_x - d2.eta_x_ref, _w(qp, r, d2)))
+                res = np.max(np.abs(qp.Aeq @ z - _b(d2)))
+            np.testing.assert_allclose(r.residual, res, rtol=1e-9)   # NaN only where NaN
+            n_nan += np.isnan(res)
+    if scale == 1e308:
+        assert n_nan >= 2   # the overflow reaches the residual (both phase settings)
 
 
 @pytest.mark.parametrize("path", PATHS)

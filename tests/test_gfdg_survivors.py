@@ -52,8 +52,8 @@ def test_overflow_in_the_first_gradient_step_falls_back_to_the_dual_of_q_zero(mo
     """b finite, c = L^{-1} b and e = A_w^T c finite, e / h_w infinite at instants 0 and 3: the
     gradient phase's first step makes q infinite and u NaN (products inf - inf). The loop
     kernel falls back to q = 0: the returned dual is y = -L^{-1} b and w' is the primal point of
-    that y, clip(-(A_w^T y) / h_w), a corner of the box. The numpy kernel's
-    fallback (finding 6) returns clip(0) instead; for it only the promises are checked."""
+    that y, clip(-(A_w^T y) / h_w), a corner of the box; the numpy kernel alike (its fallback
+    returned clip(0) before finding 6 of docs/testing.md was mended)."""
     qp = _qp()
     s = _solver(monkeypatch, qp, path, max_active_set=0, max_iter=50)
     d, b = _overflowing_data(qp, s)
@@ -71,22 +71,18 @@ def test_overflow_in_the_first_gradient_step_falls_back_to_the_dual_of_q_zero(mo
     assert np.all(r.u0 >= qp.u_min) and np.all(r.u0 <= qp.u_max)
     assert 1 <= r.iterations <= s.max_iter
     np.testing.assert_allclose(r.dual, y0, rtol=1e-12)
-    if path == "numpy":
-        _promises(qp, r, d, s)
-        np.testing.assert_array_equal(_w(qp, r, d), np.clip(0.0, d.lb, d.ub))
-    else:
-        nx = qp.n * qp.s
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            w_of_y = np.clip(-(qp.Aeq[:, nx:].T @ r.dual) / qp.hw, d.lb, d.ub)
-        # w' = +inf clipped at instants 0 and 3, interior (e / h_w, about 1e307) at 1 and 2;
-        # compared through eta_u = F^{-1} w' + eta_u_ref (solving back for w' would lose the
-        # O(1) entries beside the 1e307 ones)
-        np.testing.assert_array_equal(w_of_y[[0, 3]], d.ub[[0, 3]])
-        np.testing.assert_allclose(w_of_y[1:3], wh[1:3], rtol=1e-12)
-        assert np.all(np.abs(w_of_y[1:3]) > 1e300) and np.all(np.abs(w_of_y[1:3]) <= 1e307)
-        np.testing.assert_allclose(r.eta_u, qp.Finv @ w_of_y + d.eta_u_ref, rtol=1e-12,
-                                   atol=1e-12 * np.abs(qp.Finv).max() * 1e307)
+    nx = qp.n * qp.s
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        w_of_y = np.clip(-(qp.Aeq[:, nx:].T @ r.dual) / qp.hw, d.lb, d.ub)
+    # w' = +inf clipped at instants 0 and 3, interior (e / h_w, about 1e307) at 1 and 2;
+    # compared through eta_u = F^{-1} w' + eta_u_ref (solving back for w' would lose the
+    # O(1) entries beside the 1e307 ones)
+    np.testing.assert_array_equal(w_of_y[[0, 3]], d.ub[[0, 3]])
+    np.testing.assert_allclose(w_of_y[1:3], wh[1:3], rtol=1e-12)
+    assert np.all(np.abs(w_of_y[1:3]) > 1e300) and np.all(np.abs(w_of_y[1:3]) <= 1e307)
+    np.testing.assert_allclose(r.eta_u, qp.Finv @ w_of_y + d.eta_u_ref, rtol=1e-12,
+                               atol=1e-12 * np.abs(qp.Finv).max() * 1e307)
 
 
 def _violation(d, w):

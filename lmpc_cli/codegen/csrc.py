@@ -97,6 +97,12 @@ static lmpc_real of_gv[NN];
 #endif
 
 static lmpc_real rmax(lmpc_real a, lmpc_real b_) { return (b_ > a) ? b_ : a; }
+/* max(a, |x|), NaN-propagating (gfdg._absmax): a NaN residual must not read as 0 */
+static lmpc_real absmax(lmpc_real a, lmpc_real x)
+{
+    const lmpc_real ax = RFABS(x);
+    return (ax > a || isnan(ax)) ? ax : a;
+}
 static lmpc_real clip(lmpc_real v, lmpc_real lo, lmpc_real hi)
 {
     lmpc_real t = (lo > v) ? lo : v;  /* max(v, lo) */
@@ -490,7 +496,7 @@ static void check(lmpc_real *res, lmpc_real *gap, lmpc_real *f)
     aeq_mul(eta_x, w, gbuf);
     for (i = 0; i < NY; ++i) {
         gbuf[i] -= st_b[i];
-        rs = rmax(rs, RFABS(gbuf[i]));
+        rs = absmax(rs, gbuf[i]);
         gp += y[i] * gbuf[i];
     }
 #if LMPC_HX_DIAG
@@ -675,7 +681,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
         for (a = 0; a < k; ++a) { const int ia = W[a]; w[ia] = clip(val[ia], st_lb[ia], st_ub[ia]); }
         for (i = 0; i < NW; ++i) rbuf[i] = w[i] - wh[i] - q[i];
         aw_mul(rbuf, gbuf);   /* the x rows; the last n rows of A_w are zero */
-        for (i = 0; i < NX; ++i) gmax = rmax(gmax, RFABS(gbuf[i]));
+        for (i = 0; i < NX; ++i) gmax = absmax(gmax, gbuf[i]);
         done = gmax <= tol_g;
         exact = done;
     }
@@ -696,7 +702,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
                 rbuf[i] = qn[i] - qb[i];
             }
             aw_mul(rbuf, gbuf);
-            for (i = 0; i < NX; ++i) gmax = rmax(gmax, RFABS(gbuf[i]));
+            for (i = 0; i < NX; ++i) gmax = absmax(gmax, gbuf[i]);
             if (gmax <= tol_g) {
                 for (i = 0; i < NW; ++i) { q[i] = qb[i]; u[i] = ubar[i]; }
                 done = 1;
@@ -709,16 +715,21 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
             for (i = 0; i < NW; ++i) { q_prev[i] = q[i]; u_prev[i] = u[i]; q[i] = qn[i]; u[i] = un[i]; }
             if (!isfinite(dot)) break;
         }
-        if (!done) {
-            int fin = 1;
-            for (i = 0; i < NW; ++i) {
-                wh[i] = -u[i] * lmpc_hwi[i];
-                w[i] = clip(wh[i], st_lb[i], st_ub[i]);
-                if (!isfinite(w[i])) fin = 0;
-            }
-            if (!fin)
-                for (i = 0; i < NW; ++i) { q[i] = LR(0.0); u[i] = -e[i]; w[i] = clip(e[i] * lmpc_hwi[i], st_lb[i], st_ub[i]); }
+    }
+    if (!done) {
+        /* the last point, or after an overflow (also after a certificate) the primal point of q = 0 */
+        int fin = 1;
+        for (i = 0; i < NW; ++i) {
+            wh[i] = -u[i] * lmpc_hwi[i];
+            w[i] = clip(wh[i], st_lb[i], st_ub[i]);
+            if (!isfinite(w[i])) fin = 0;
         }
+        if (!fin)
+            for (i = 0; i < NW; ++i) {
+                lmpc_real wi = e[i] * lmpc_hwi[i];
+                if (isnan(wi)) wi = LR(0.0);
+                q[i] = LR(0.0); u[i] = -e[i]; w[i] = clip(wi, st_lb[i], st_ub[i]);
+            }
     }
     /* ---- outputs: eta_x', y, the honest residual ---- */
     y_is_mc = recon(cL, q, eta_x, y) == 0;

@@ -352,20 +352,23 @@ def _kernel(b, lb, ub, u_warm, use_warm, Linv, G, Aw, hw, max_iter, max_as, tol_
             found = True
             break
         un = G @ qn - e
-        if restart and (un - ubar) @ (qn - q) < 0.0:
+        dot = (un - ubar) @ (qn - q)
+        if restart and dot < 0.0:
             k = 0
         else:
             k += 1
         q_prev, u_prev = q, u
         q, u = qn, un
-        if not np.isfinite(u).all():
+        if not np.isfinite(dot):
             break
     if not found:
-        # return the last evaluated point (its w is within the bounds)
+        # the last evaluated point, or, if an overflow left it non-finite, the primal point
+        # of q = 0 (y = -L^{-1} b): clip(e / h_w), clip(0) where e / h_w is NaN
         wh = -u / hw
         w = np.minimum(np.maximum(wh, lb), ub)
         if not np.isfinite(w).all():
-            w = np.minimum(np.maximum(np.zeros(nw), lb), ub)
+            w0 = e / hw
+            w = np.minimum(np.maximum(np.where(np.isnan(w0), 0.0, w0), lb), ub)
             q = np.zeros(nw)
             u = -e
         return (code if code != _OPTIMAL else _MAXIT), q, u, w, it, None
@@ -472,6 +475,16 @@ def _recon(b, q, XqT, XbT, P, Linv, eta_x, y):
                 y[c] += P[c, i] * qi
 
 
+def _absmax(a, x):
+    """max(a, |x|), NaN-propagating: a NaN x (or a) gives NaN. Python's, numba's and C's
+    ``max(0.0, nan)`` is 0.0, which would report a NaN residual as 0 and pass the stopping
+    tests on a NaN gradient; ``np.max`` propagates NaN, and so must the loop kernel."""
+    ax = abs(x)
+    if ax > a or ax != ax:
+        return ax
+    return a
+
+
 def _check(eta_x, w, y, b, AeqT, Hx, hx_diag, hx_is_diag, hw, z, g):
     """g = A_eq z - b (into g); returns ||g||_inf, |y^T g| and the cost f(z)."""
     nx = eta_x.shape[0]
@@ -486,7 +499,7 @@ def _check(eta_x, w, y, b, AeqT, Hx, hx_diag, hx_is_diag, hw, z, g):
     gap = 0.0
     for i in range(ny):
         g[i] -= b[i]
-        res = max(res, abs(g[i]))
+        res = _absmax(res, g[i])
         gap += y[i] * g[i]
     f = 0.0
     if hx_is_diag:
@@ -500,6 +513,15 @@ def _check(eta_x, w, y, b, AeqT, Hx, hx_diag, hx_is_diag, hw, z, g):
     for i in range(nw):
         f += hw[i] * w[i] * w[i]
     return res, abs(gap), 0.5 * f
+
+
+def _fallback_w(ei, hwi, lbi, ubi):
+    """w'_i of the non-finite fallback: the primal point clip(e_i / h_w,i) of q = 0, or
+    clip(0) where e_i / h_w,i is NaN (e itself overflowed), so that w' stays in [l, u]."""
+    wi = ei / hwi
+    if wi != wi:
+        wi = 0.0
+    return min(max(wi, lbi), ubi)
 
 
 def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
@@ -751,7 +773,7 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
         _mvT(AwT, rbuf, gbuf)
         gmax = 0.0
         for i in range(ny):
-            gmax = max(gmax, abs(gbuf[i]))
+            gmax = _absmax(gmax, gbuf[i])
         done = gmax <= tol_g
         exact = done
     # ---- GFDG phase --------------------------------------------------------
@@ -776,7 +798,7 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
             _mvT(AwT, rbuf, gbuf)
             gmax = 0.0
             for i in range(ny):
-                gmax = max(gmax, abs(gbuf[i]))
+                gmax = _absmax(gmax, gbuf[i])
             if gmax <= tol_g:
                 for i in range(nw):
                     q[i] = qb[i]
@@ -799,18 +821,20 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
                 u[i] = un[i]
             if not math.isfinite(dot):
                 break
-        if not done:
-            fin = True
+    if not done:
+        # the last point, or, if an overflow left it non-finite (also after a certificate of
+        # the active-set phase), the primal point of q = 0 (y = -L^{-1} b)
+        fin = True
+        for i in range(nw):
+            wh[i] = -u[i] / hw[i]
+            w[i] = min(max(wh[i], lb[i]), ub[i])
+            if not math.isfinite(w[i]):
+                fin = False
+        if not fin:
             for i in range(nw):
-                wh[i] = -u[i] / hw[i]
-                w[i] = min(max(wh[i], lb[i]), ub[i])
-                if not math.isfinite(w[i]):
-                    fin = False
-            if not fin:
-                for i in range(nw):
-                    q[i] = 0.0
-                    u[i] = -e[i]
-                    w[i] = min(max(e[i] / hw[i], lb[i]), ub[i])
+                q[i] = 0.0
+                u[i] = -e[i]
+                w[i] = _fallback_w(e[i], hw[i], lb[i], ub[i])
     # ---- outputs: eta_x' = Xq q + Xb b, y = P q - L^{-1} b, honest residual ----
     _recon(b, q, XqT, XbT, P, Linv, eta_x, y)
     z = np.empty(nx + nw)
@@ -867,6 +891,8 @@ if HAVE_NUMBA:
     _back_solve_inplace = _numba.njit(cache=True)(_back_solve_inplace)
     _u_of_q = _numba.njit(cache=True)(_u_of_q)
     _recon = _numba.njit(cache=True)(_recon)
+    _absmax = _numba.njit(cache=True)(_absmax)
+    _fallback_w = _numba.njit(cache=True)(_fallback_w)
     _check = _numba.njit(cache=True)(_check)
     _eqp_loops = _numba.njit(cache=True)(_eqp_loops)
     _final_code = _numba.njit(cache=True)(_final_code)
