@@ -94,8 +94,8 @@ def test_the_two_copies_reach_the_fallback_and_decouple():
     * the first gradient step from q = 0: q_n = clip(w_hat) - w_hat is -inf at instants 0 and 3,
       finite at 1 and 2 (0 or a rounding of 1e307, at most 1e295) and 0 in copy 2, so the
       gradient A_w q_n has an infinite entry (a row of A_w with the same sign at 0 and 3:
-      inf + inf; the kernel's running max skips the NaN entries that 0 * inf gives in copy 2's
-      rows, so it is inf and the step is not taken as converged), and u = G q_n - e has a NaN
+      inf + inf; with the NaN entries that 0 * inf gives in copy 2's rows the kernel's running
+      max is inf or NaN, and the step is not taken as converged either way), and u = G q_n - e has a NaN
       (a row of G = A_w^T L^{-1} A_w with opposite signs at 0 and 3: inf - inf), the
       non-finite u that sends the loop kernel to its fallback."""
     qp, qp2 = _two_copies(), _qp()
@@ -146,12 +146,12 @@ def test_fallback_dual_is_exactly_zero_in_the_decoupled_copy(monkeypatch, path):
       in [l, u] up to the rounding of F F^{-1} on entries of 1e306 (1e-12 of |F| |eta_u'|);
       the dual = -L^{-1} b: exactly 0 in copy 2 (q = 1 would put P's rows there, O(0.1-0.4)),
       to 1e-12 relative in copy 1;
-    * the loop kernel (plain Python and compiled): eta_x' = -H_x^{-1} A_x^T y, exactly 0 in
-      copy 2, and w' = clip(-(A_w^T y) / h_w): copy 1 at its upper bounds at 0 and 3, about
-      1e307 at 1 and 2, copy 2 at 0, compared through eta_u = F^{-1} w' (exactly 0 in copy 2);
-      2 iterations (the unconstrained solve and the one gradient step whose restart product
-      is not finite). The numpy kernel's w' (clip(0), finding 6 of docs/testing.md) is not
-      asserted."""
+    * eta_x' = -H_x^{-1} A_x^T y, exactly 0 in copy 2, and w' = clip(-(A_w^T y) / h_w): copy 1
+      at its upper bounds at 0 and 3, about 1e307 at 1 and 2, copy 2 at 0, compared through
+      eta_u = F^{-1} w' (exactly 0 in copy 2); 2 iterations (the unconstrained solve and the
+      one gradient step whose restart product is not finite). Every kernel since finding 6 of
+      docs/testing.md was mended (the numpy kernel returned w' = clip(0) and left the gradient
+      phase only on a non-finite u)."""
     qp, qp2 = _two_copies(), _qp()
     s = _solver(monkeypatch, qp, path, max_active_set=0, max_iter=50)
     d, b = _data(qp, qp2)
@@ -172,8 +172,6 @@ def test_fallback_dual_is_exactly_zero_in_the_decoupled_copy(monkeypatch, path):
     # 1e-12: two factorizations of L (the solver's Cholesky, np.linalg.solve here); measured
     # 1.3e-13 relative
     np.testing.assert_allclose(r.dual[r1], y[r1], rtol=1e-12)
-    if path == "numpy":
-        return
     assert r.iterations == 2
     ex_r = r.eta_x - d.eta_x_ref
     np.testing.assert_array_equal(ex_r[X2], 0.0)
