@@ -336,6 +336,60 @@ def _refined_is_the_kkt_point(qp, d, r):
     np.testing.assert_allclose(r.dual, y, atol=1e-11 * np.abs(y).max())
 
 
+#: states of a grid on REFINE_QP (finding 4's x0 = (1.0, 0.5) of docs/testing.md among them),
+#: and those of the grid with a point (LP) that every kernel certifies "infeasible" (finding 3)
+_ILL_GRID = [[a, b] for a in (-1.0, -0.5, 0.0, 0.5, 1.0) for b in (-1.0, -0.5, 0.5, 1.0)]
+FALSE_CERTIFICATES = [[-1.0, -1.0], [-1.0, -0.5], [1.0, -1.0], [1.0, -0.5]]
+ILL_STATES = [x for x in _ILL_GRID if x not in FALSE_CERTIFICATES]
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_an_ill_conditioned_working_set_is_refined_in_every_kernel(monkeypatch, path):
+    """REFINE_QP (cond(L) large), tol 1e-6, a grid of states: wherever (28) has a point (LP),
+    every kernel returns "optimal" and the KKT point solved here (cvxpy's active set). Before
+    finding 4 was mended, the loop kernel (compiled or not) tested the working set's exact
+    solution in the q coordinates first, where rounding alone can miss tol; it then polished
+    with GFDG, which stopped on its q-space test at a worse point (x0 = (1.0, 0.5): residual
+    6e-5, "max_iter" after 6 iterations, where the numpy kernel, whose sorted working set
+    rounds differently, passed that test and refined to 4.6e-11)."""
+    qp = _qp(**REFINE_QP)
+    s = _solver(monkeypatch, qp, path, tol=1e-6)
+    n = 0
+    for x0 in ILL_STATES:
+        d = problem.stage_data(qp, np.array(x0))
+        if not _feasible(qp, d):
+            continue
+        r = s.solve(d)
+        assert r.status == "optimal", x0
+        bnorm = max(1.0, np.abs(_b(d)).max())
+        z = np.concatenate((r.eta_x - d.eta_x_ref, _w(qp, r, d)))
+        assert np.max(np.abs(qp.Aeq @ z - _b(d))) <= 1e-6 * bnorm      # recomputed here
+        # the KKT point of cvxpy's active set: to rounding where the working set's solution was
+        # refined (measured 1e-11 of the box), to the tolerance (1e-6 of the box) where the
+        # result met tol by the GFDG phase (two states: 3e-7, 6.5e-7 of the box's width 2.5)
+        _, w, _, _ = _exact_kkt(qp, d, _cvxpy(qp, d)[2])
+        assert np.max(np.abs(_w(qp, r, d) - w)) <= 1e-6 * np.max(d.ub - d.lb), x0
+        n += 1
+    assert n >= 10
+
+
+@pytest.mark.xfail(strict=True, reason="finding 3 of docs/testing.md: the pivot test of a bound's "
+                   "dependence is relative to h_i and counts a bound dependent under extreme weights")
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("x0", FALSE_CERTIFICATES)
+def test_no_false_certificate_under_extreme_weights(monkeypatch, path, x0):
+    """REFINE_QP: states where (28) has a point (LP; cvxpy solves it) but the kernels certify
+    "infeasible": the result must be cvxpy's optimum. Expected to fail until finding 3 is
+    mended (feasibility depends on A_eq and the box only, not on Q and R)."""
+    qp = _qp(**REFINE_QP)
+    s = _solver(monkeypatch, qp, path, tol=1e-6)
+    d = problem.stage_data(qp, np.array(x0))
+    assert _feasible(qp, d) and _cvxpy(qp, d)[0] == "optimal"
+    r = s.solve(d)
+    assert r.status == "optimal"
+    _refined_is_the_kkt_point(qp, d, r)
+
+
 @pytest.mark.parametrize("path", [p for p in PATHS if p != "numba"])
 def test_refinement_with_a_dense_state_weight(monkeypatch, path):
     """The same with a non-diagonal Q (the cost of each pass through the dense H_x)."""

@@ -59,11 +59,17 @@ Algorithm of :meth:`GFDGSolver.solve`:
    free w' violates its bound, after about as many solves as there are
    active bounds cold, and after one solve in closed loop when the warm set
    is right.
-2. GFDG phase (fallback and polish). If the active-set phase meets rounding
-   trouble or its budget ``max_active_set``, or its result misses the
-   tolerance, plain GFDG with Nesterov momentum and gradient-based adaptive
-   restart (O'Donoghue and Candes) continues from the last point, in the q
-   coordinates, until the tolerance or ``max_iter``.
+2. GFDG phase (fallback). If the active-set phase meets rounding trouble or
+   its budget ``max_active_set`` (or an overflow leaves its point
+   non-finite), plain GFDG with Nesterov momentum and gradient-based
+   adaptive restart (O'Donoghue and Candes) continues from the last point,
+   in the q coordinates, until the tolerance or ``max_iter``.
+3. Refinement. When the active-set phase ends at the exact solution of its
+   working set but rounding (an ill-conditioned L) leaves that point short
+   of the tolerance below, at most two passes of iterative refinement on
+   the working set (the equality-constrained QP of W for the right-hand
+   side -(A_eq z - b), w'_W held) bring it there; GFDG does not polish it
+   (its q-space test is no sharper than the rounding it would fight).
 
 Tolerance (``tol``, default 1e-6). The returned point is "optimal" when
 
@@ -327,11 +333,11 @@ def _kernel(b, lb, ub, u_warm, use_warm, Linv, G, Aw, hw, max_iter, max_as, tol_
     wh = -u / hw
     w = np.minimum(np.maximum(wh, lb), ub)
     if code == _OPTIMAL:
+        # the exact solution of the working set W: the caller checks it and refines it on W
+        # (an overflow can leave it non-finite: then the GFDG phase and its fallback below)
         w[idx] = np.minimum(np.maximum(val[idx], lb[idx]), ub[idx])
-        g = Aw @ (w - wh - q)
-        if np.max(np.abs(g)) <= tol_g:
+        if np.isfinite(w).all():
             return _OPTIMAL, q, u, w, it, idx
-        # rounding: polish with GFDG below (rare)
     # ---- GFDG phase, Nesterov momentum with adaptive restart ---------------
     q_prev = q.copy()
     u_prev = u.copy()
@@ -765,16 +771,16 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
     rbuf = np.empty(nw)
     un_ref = np.empty(nw)
     if code == _OPTIMAL:
+        # the exact solution of the working set W[:k] (factor in Lc): checked and, if rounding
+        # leaves it short of the tolerance, refined on W below (not polished by GFDG)
+        # (an overflow can leave it non-finite: then the GFDG phase and its fallback)
         for a in range(k):
             ia = W[a]
             w[ia] = min(max(val[ia], lb[ia]), ub[ia])
+        done = True
         for i in range(nw):
-            rbuf[i] = w[i] - wh[i] - q[i]
-        _mvT(AwT, rbuf, gbuf)
-        gmax = 0.0
-        for i in range(ny):
-            gmax = _absmax(gmax, gbuf[i])
-        done = gmax <= tol_g
+            if not math.isfinite(w[i]):
+                done = False
         exact = done
     # ---- GFDG phase --------------------------------------------------------
     if not done and code != _INFEASIBLE:
