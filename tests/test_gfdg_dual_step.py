@@ -209,23 +209,22 @@ def test_budget_cut_after_a_dual_step_gives_the_eqp_of_the_exchanged_set(monkeyp
 
 
 @pytest.mark.parametrize("path", PATHS)
-@pytest.mark.xfail(strict=True, reason="found in the sixth round: the dual step's blocking test "
-                   "rdep > 1e-14 (1 + |mu|) compares the unit-free rdep with multipliers in cost "
-                   "units; with the weights scaled by 2^50, 1e-14 |mu| exceeds every rdep, no member "
-                   "blocks, and (28) is certified infeasible")
-def test_scaled_weights_do_not_make_a_feasible_problem_infeasible(monkeypatch, path):
-    """The first case's data, cold, with the weights scaled by 2^50 (exact in floating point):
-    the box and (6)-(7) do not involve Q and R, so the LP still finds a point, and the minimizer
-    is that of the unscaled problem. The cold path (replayed by EQPs as in ``_path``: two full
-    additions, then bound 2 dependent at iteration 4) meets the first case's dual step, W's
-    multipliers (0.107, 0.268) times 2^50, so the threshold 1e-14 (1 + |mu|) is 1.2 and 3.0,
-    above both rdep (0.107, 0.233). Both kernels answer "infeasible" (measured: from 2^47 on,
-    where the thresholds are 0.15 and 0.38; "optimal" at 2^46)."""
+@pytest.mark.parametrize("scale", [2.0 ** -30, 2.0 ** 47, 2.0 ** 50, 2.0 ** 60])
+def test_scaled_weights_do_not_make_a_feasible_problem_infeasible(monkeypatch, path, scale):
+    """The first case's data, cold, with the weights scaled by a power of 2 (exact in floating
+    point): the box and (6)-(7) do not involve Q and R, so the LP still finds a point, and the
+    minimizer is that of the unscaled problem. The cold path (replayed by EQPs as in ``_path``:
+    two full additions, then bound 2 dependent at iteration 4) meets the first case's dual step,
+    W's multipliers (0.107, 0.268) times the scale. Found in the sixth round (docs/testing.md,
+    finding 7): the blocking test was rdep > 1e-14 (1 + |mu|), the unit-free rdep against
+    multipliers in cost units; from 2^47 on (thresholds 0.15 and 0.38 against rdep 0.107 and
+    0.233) no member blocked and both kernels certified "infeasible". The threshold is now a
+    unit-free 1e-14."""
     W, sides, j, side_j, ratios = CASES["two_blocking_drop_first"]
     qp1 = _qp()
     d = _case(qp1, W, sides, j, side_j, ratios)
     r1 = _solver(monkeypatch, qp1, path).solve(d)
     assert r1.status == "optimal" and _feasible(qp1, d)
-    r = _solver(monkeypatch, _scaled_qp(2.0 ** 50), path).solve(d)
+    r = _solver(monkeypatch, _scaled_qp(scale), path).solve(d)
     assert r.status == "optimal"
     np.testing.assert_allclose(_w(qp1, r, d), _w(qp1, r1, d), atol=1e-9)

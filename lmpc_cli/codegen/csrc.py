@@ -603,7 +603,7 @@ static int solve(int step, int use_warm, lmpc_real *u0, lmpc_real *uraw, int *it
                     const int ia = W[a];
                     const lmpc_real rdep = -side[j] * side[ia] * lmpc_hw[ia] * q0[a] / lmpc_hw[j];
                     const lmpc_real mu = -side[ia] * lmpc_hw[ia] * qW[a];
-                    if (rdep > LR(1e-14) * (LR(1.0) + RFABS(mu))) {
+                    if (rdep > LR(1e-14)) {
                         const lmpc_real t = rmax(mu, LR(0.0)) / rdep;
                         if (t < tdual) { tdual = t; drop = a; }
                     }

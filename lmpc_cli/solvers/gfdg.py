@@ -270,12 +270,15 @@ def _kernel(b, lb, ub, u_warm, use_warm, Linv, G, Aw, hw, max_iter, max_as, tol_
                 xi = _cho_solve(LW, G[idx, j].copy())
                 rdep = -side[j] * side[idx] * hw[idx] * xi / hw[j]
                 mu = -side[idx] * hw[idx] * qW
-                blocks = rdep > 1e-14 * (1.0 + np.abs(mu))
+                # rdep is unit-free (a ratio of h's times xi = S_W^{-1} G_Wj): its threshold
+                # must not grow with the multipliers, which are in cost units
+                blocks = rdep > 1e-14
                 drop = -1
                 if blocks.any():
                     tt = np.where(blocks, np.maximum(mu, 0.0) / np.where(blocks, rdep, 1.0), np.inf)
-                    drop = int(np.argmin(tt))
-                    tdual = tt[drop]
+                    p = int(np.argmin(tt))
+                    if tt[p] < np.inf:      # an infinite ratio (an overflow) makes no way either
+                        drop, tdual = p, tt[p]
                 if drop < 0:
                     code = _INFEASIBLE  # no bound can make way: (28) has no solution
                     break
@@ -677,7 +680,7 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
                     ia = W[a]
                     rdep = -side[j] * side[ia] * hw[ia] * q0[a] / hw[j]
                     mu = -side[ia] * hw[ia] * qW[a]
-                    if rdep > 1e-14 * (1.0 + abs(mu)):
+                    if rdep > 1e-14:          # unit-free, as in _kernel
                         t = max(mu, 0.0) / rdep
                         if t < tdual:
                             tdual = t
