@@ -30,7 +30,8 @@ def _overflowing_data(qp, solver):
     of e_0 / h_w,0 and e_3 / h_w,3, e = A_w^T L^{-1} b, with |e_i / h_w,i| <= 1e307 at the
     other two instants (a linear program): both exceed the largest double, so the first
     gradient step's w_hat = e / h_w is +inf at instants 0 and 3 and finite at 1 and 2, where
-    the box is widened to +-1e307 (so that w' is interior there)."""
+    the box is widened to +-1e307 (the LP's bound is active there, so w_hat lies on that widened
+    box up to rounding, within 1e-14 relative: w' there is w_hat or the bound next to it)."""
     d = problem.stage_data(qp, np.array([0.3, -0.2]))
     D = (solver.Aw.T @ solver.Linv) / qp.hw[:, None]
     nb = D.shape[1]
@@ -75,7 +76,8 @@ def test_overflow_in_the_first_gradient_step_falls_back_to_the_dual_of_q_zero(mo
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         w_of_y = np.clip(-(qp.Aeq[:, nx:].T @ r.dual) / qp.hw, d.lb, d.ub)
-    # w' = +inf clipped at instants 0 and 3, interior (e / h_w, about 1e307) at 1 and 2;
+    # w' = +inf clipped at instants 0 and 3, e / h_w (about 1e307, on the widened box up to
+    # rounding) at 1 and 2;
     # compared through eta_u = F^{-1} w' + eta_u_ref (solving back for w' would lose the
     # O(1) entries beside the 1e307 ones)
     np.testing.assert_array_equal(w_of_y[[0, 3]], d.ub[[0, 3]])
