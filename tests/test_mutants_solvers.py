@@ -176,6 +176,10 @@ def test_registry(qp):
     assert isinstance(make_solver("daqp", qp, max_iter=9), DAQPSolver)
     with pytest.raises(ConfigError, match=r"^solver: unknown name 'osqp'; choose one of gfdg, cvxpy, daqp$"):
         make_solver("osqp", qp)
+    # a name from YAML that is not a string (a list, a mapping: unhashable) is refused the same way
+    for bad in (["gfdg"], {"name": "gfdg"}, 3):
+        with pytest.raises(ConfigError, match=r"^solver: unknown name "):
+            make_solver(bad, qp)
 
 
 def test_daqp_duals_meet_the_condensed_kkt_and_count_iterations(qp):

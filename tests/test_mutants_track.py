@@ -219,3 +219,19 @@ def test_steps_past_the_plans_end_stay_in_the_last_interval(plan, cfg):
     assert tr.K == K + 7
     assert np.all(tr.j[K:] == plan.N - 1)
     np.testing.assert_array_equal(tr.x_b[-1], plan.x_b[-1])
+
+
+@pytest.mark.parametrize("kw", [{}, {"s": 7, "t_constraints": "gauss-laguerre"}])
+def test_decision_variables_count_the_qp_of_28(plan, cfg, kw):
+    """The size of (28)/(41) that `lmpc compare` and `lmpc bench` print: eta_x and eta_u,
+    n s + m s variables; n s equalities of the dynamics (6)/(41) plus the n of the initial
+    condition (7); m s_c two-sided bounds (8), s_c the constraint instants. Counted here from
+    the model's dimensions and the basis size asked for (the plan's s by default; s_c = s for
+    the Gauss rules)."""
+    c = cfg.controller
+    tr = Tracker(plan, c.Q, c.R, **kw)
+    n, m = plan.model.n, plan.model.m
+    s = kw.get("s", plan.s)             # the plan's basis when no online basis is asked for
+    assert tr.qp.s == s and tr.qp.s_c == s
+    assert tr.decision_variables() == {"variables": (n + m) * s, "equalities": n * s + n,
+                                       "inequalities": m * s}

@@ -219,3 +219,57 @@ def test_hdf5_per_state_and_refusals(tmp_path):
         f["z"] = [0.0, 1.0]
     with pytest.raises(LmpcError, match=r"dataset 't' has shape \(2, 2\)"):
         tr.load_samples(u, NAMES)
+
+
+#: the longest trajectory accepted, s: MAX_SAMPLES samples of DT_FINE (10 000 s)
+LIMIT = tr.MAX_SAMPLES * tr.DT_FINE
+
+
+def test_the_size_limit_counts_revolutions_and_both_leads():
+    """The sample limit is checked on the section, before any sample exists
+    (``trajectory_from_mapping`` alone): a shape's duration is its period times its revolutions
+    for a circle, its period, duration or hold otherwise, plus both leads; exactly the limit
+    (1e7 samples: 10000 / 1e-3 is 1e7 in floating point) is accepted, anything above refused
+    under the section's name (the key's for a shape alone past it)."""
+    assert LIMIT == 10000.0 and LIMIT / tr.DT_FINE == tr.MAX_SAMPLES
+    ok = tr.trajectory_from_mapping({"kind": "figure8", "period": LIMIT})       # exactly the limit
+    assert ok.shape["period"] == LIMIT
+    # a circle's revolutions count: 100 s x 99 = 9900 s, + 60 s + 60 s of leads = 10020 s
+    circ = {"kind": "circle", "period": 100.0, "revolutions": 99}
+    assert tr.trajectory_from_mapping(dict(circ, lead_in=50.0, lead_out=50.0)).lead_out == 50.0
+    for leads in ({"lead_in": 60.0, "lead_out": 60.0}, {"lead_in": 0.0, "lead_out": 120.0},
+                  {"lead_in": 120.0, "lead_out": 0.0}):
+        with pytest.raises(ConfigError, match=r"^trajectory: 10020 s of trajectory is more than the "
+                                               r"10000000 samples"):
+            tr.trajectory_from_mapping(dict(circ, **leads))
+    # the shape alone past the limit: named by the key that makes it long
+    with pytest.raises(ConfigError, match=r"^traj\.revolutions: 12000 s of trajectory"):
+        tr.trajectory_from_mapping({"kind": "circle", "period": 200.0, "revolutions": 60}, where="traj")
+    # the other shapes count once: 6000 s + 3000 s + 1000 s of leads is the limit
+    for kind, key in (("figure8", "period"), ("pulse", "duration"), ("step", "hold")):
+        t = tr.trajectory_from_mapping({"kind": kind, key: 6000.0, "lead_in": 3000.0, "lead_out": 1000.0})
+        assert t.kind == kind
+        with pytest.raises(ConfigError, match=r"^trajectory: 10000\.5 s of trajectory"):
+            tr.trajectory_from_mapping({"kind": kind, key: 6000.5, "lead_in": 3000.0, "lead_out": 1000.0})
+
+
+def test_a_built_in_shape_without_yaw_needs_no_yaw_state(tmp_path):
+    """``specify_yaw: false``: a model whose states are x, y, z and velocities (no yaw, like a
+    user's double integrator) flies a built-in shape; with yaw specified it is refused, and the
+    refusal of ``Trajectory.desired`` carries its source's prefix."""
+    names = ("x", "y", "z", "vx", "vy", "vz")
+    d = tr.desired_from_mapping({"kind": "circle", "specify_yaw": False}, names)
+    assert d.x.shape[1] == 6 and np.all(np.isnan(d.x[:, 3:]))
+    assert np.all(np.isfinite(d.x[:, :3]))
+    t = tr.trajectory_from_mapping({"kind": "circle"})
+    with pytest.raises(ConfigError, match=r"^cfg\.yaml: trajectory\.kind: built-in shape 'circle' needs "
+                                          r"states named x, y, z and yaw"):
+        t.desired(names, source="cfg.yaml")
+
+
+def test_trajectory_from_mapping_names_the_section_by_default():
+    """Called without ``where`` (as config.py does), refusals name the section ``trajectory``."""
+    with pytest.raises(ConfigError, match=r"^trajectory\.kind: expected one of"):
+        tr.trajectory_from_mapping({"kind": "spiral"})
+    with pytest.raises(ConfigError, match=r"^trajectory: 11000 s of trajectory"):
+        tr.trajectory_from_mapping({"kind": "step", "hold": 5000.0, "lead_in": 3000.0, "lead_out": 3000.0})
