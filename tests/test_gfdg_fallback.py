@@ -183,3 +183,68 @@ def test_fallback_dual_is_exactly_zero_in_the_decoupled_copy(monkeypatch, path):
     np.testing.assert_array_equal(du[W2], 0.0)
     np.testing.assert_allclose(du, qp.Finv @ w_y, rtol=1e-12,
                                atol=1e-12 * np.abs(qp.Finv).max() * np.abs(w_y).max())
+
+
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("max_as", [0, None])
+def test_fallback_where_e_itself_is_nan_keeps_zero_in_the_box(monkeypatch, path, max_as):
+    """The 2-state problem with the weights times 1e6 (|P| = |A_w^T L^{-1}| up to 3e5) and every
+    entry of b at 1e308: the products P^T b overflow with both signs, so e = A_w^T L^{-1} b is NaN
+    in every entry (computed here both ways the kernels do: P^T b summed in order, and
+    A_w^T (L^{-1} b)). The fallback's primal point clip(e / h_w) is then undefined; the kernels
+    return clip(0) = 0 there (0 lies in the box [-1, 1.5]), a finite eta_u, and no "optimal"."""
+    qp = _qp(Q=(5e6, 1e6), R=3e5)
+    s = _solver(monkeypatch, qp, path, max_active_set=max_as, max_iter=50)
+    nx = qp.n * qp.s
+    b = np.full(qp.Aeq.shape[0], 1e308)
+    d0 = problem.stage_data(qp, np.array([0.3, -0.2]))
+    d = problem.StageData(b[:nx], b[nx:], d0.lb, d0.ub, d0.eta_x_ref, d0.eta_u_ref)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        e_seq = np.zeros(qp.m * qp.s)
+        for c in range(b.size):
+            e_seq = e_seq + s.P[c] * b[c]
+        e_np = s.Aw.T @ (s.Linv @ b)
+        assert np.all(np.isnan(e_seq)) and np.all(np.isnan(e_np))
+        r = s.solve(d)
+    assert r.status != "optimal"
+    assert np.all(np.isfinite(r.eta_u)) and np.all(r.u0 >= qp.u_min) and np.all(r.u0 <= qp.u_max)
+    assert np.all((d.lb < 0.0) & (d.ub > 0.0))
+    np.testing.assert_array_equal(r.eta_u - d.eta_u_ref, 0.0)   # w' = 0: eta_u = F^{-1} 0
+
+
+def _double_integrator_qp():
+    """Three decoupled damped double integrators (x'' = -0.5 x' + u, |u| <= 1), a user's model
+    of tests/test_codegen.py, s = 4 at lambda = 5, Q = diag(100, 100, 100, 1, 1, 1), R = 0.01 I."""
+    A = np.zeros((6, 6))
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    A[3, 3] = A[4, 4] = A[5, 5] = -0.5
+    B = np.zeros((6, 3))
+    B[3, 0] = B[4, 1] = B[5, 2] = 1.0
+    m = LinearModel(A=A, B=B, G=np.eye(6), u_min=-np.ones(3), u_max=np.ones(3), u_hover=np.zeros(3),
+                    state_names=("x", "y", "z", "vx", "vy", "vz"), input_names=("u1", "u2", "u3"),
+                    state_units=("m",) * 3 + ("m/s",) * 3, input_units=("-",) * 3)
+    return problem.build(m, problem.make_basis(4, 5.0), np.diag([100.0, 100, 100, 1, 1, 1]), 0.01 * np.eye(3))
+
+
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("scale", [1e306, 1e307])
+def test_an_active_set_answer_left_non_finite_goes_to_the_fallback(monkeypatch, path, scale):
+    """A state 1e306-1e307 off the origin of the double integrators (b finite): overflows in the
+    active-set phase can end it with no violated bound found (NaN comparisons are false) at a
+    non-finite point; that point must not be returned as the working set's solution (the C
+    export did so once, NaN u0: tests/test_codegen.py::test_overflowing_state_agrees). Every
+    kernel: w' in the box, eta_u finite, u0 clipped, not "optimal"."""
+    qp = _double_integrator_qp()
+    s = _solver(monkeypatch, qp, path)
+    for direction in ([1, 0, 0, 0, 0, 0], [1, -1, 0.5, 0, 0, 0]):
+        d = problem.stage_data(qp, scale * np.array(direction, float))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            r = s.solve(d)
+        assert r.status != "optimal"
+        assert np.all(np.isfinite(r.eta_u))
+        assert np.all(r.u0 >= qp.u_min) and np.all(r.u0 <= qp.u_max)
+        w = qp.F @ (r.eta_u - d.eta_u_ref)
+        slack = 1e-9 * (d.ub - d.lb)
+        assert np.all(w >= d.lb - slack) and np.all(w <= d.ub + slack)
