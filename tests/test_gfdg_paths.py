@@ -326,6 +326,33 @@ def test_refinement_passes_bring_the_residual_below_tol(monkeypatch, path, x0, t
     _refined_is_the_kkt_point(qp, d, r)
 
 
+@pytest.mark.parametrize("path", [p for p in PATHS if p != "numba"])
+@pytest.mark.parametrize("x0", [[0.3, -0.2], [1.0, 1.0], [0.5, 0.5]])
+def test_no_refinement_pass_when_the_exact_solution_meets_tol(monkeypatch, path, x0):
+    """The well-conditioned 2-state problem: the working set's exact solution meets the
+    tolerance, so it is checked once and returned as it is, with no refinement pass (two
+    checks: the exact solution of W and the status). Before finding 4 was mended the numpy
+    kernel returned its working set only when it met the q-space test; now it always does,
+    and the wrapper must not refine a point that is already optimal."""
+    qp = _qp()
+    seen = []
+    final_code = gfdg._final_code
+
+    def rec(code, res, gap, f, tol_, bnorm):
+        out = final_code(code, res, gap, f, tol_, bnorm)
+        seen.append(out)
+        return out
+    monkeypatch.setattr(gfdg, "_final_code", rec)
+    s = _solver(monkeypatch, qp, path)
+    d = problem.stage_data(qp, np.array(x0))
+    r = s.solve(d)
+    assert r.status == "optimal"
+    assert seen == [gfdg._OPTIMAL, gfdg._OPTIMAL]
+    if x0 == [1.0, 1.0]:
+        _, w_c, _ = _cvxpy(qp, d)[1:]
+        assert np.any(np.abs(w_c - d.lb) < 1e-6) or np.any(np.abs(w_c - d.ub) < 1e-6)  # a bound active
+
+
 def _refined_is_the_kkt_point(qp, d, r):
     """The refined point against the KKT point solved here: without refinement its dual is off
     by ~1e-7 relative and w' by ~1e-6 on this problem; refined, by ~1e-13 and ~1e-14."""
