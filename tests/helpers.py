@@ -9,6 +9,7 @@ import numpy as np
 
 from lmpc_cli.config import load_config, write_config_variant
 from lmpc_cli.models import LinearModel
+from lmpc_cli.solvers import gfdg
 from lmpc_cli.vehicles.flying_platform import PAPER_Q, PAPER_R
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,8 +36,7 @@ def circle_variant(tmp_dir: Path, period: float, lead_in: float, lead_out: float
 
 #: the helpers of GFDG's loop kernel (lmpc_cli.solvers.gfdg): the tests that run the kernel as
 #: plain Python (what mutation testing reaches) put their ``py_func`` in place of each
-GFDG_LOOP_HELPERS = ("_mvT", "_chol_rows", "_cho_solve_inplace", "_back_solve_inplace", "_u_of_q", "_recon",
-                     "_check", "_eqp_loops", "_absmax", "_fallback_w")
+GFDG_LOOP_HELPERS = gfdg.LOOP_HELPERS
 
 
 def two_state_model(m: int = 1) -> LinearModel:

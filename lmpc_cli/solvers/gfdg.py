@@ -893,18 +893,13 @@ def _solve_loops(b_dyn, b_0, lb, ub, exr, eur, y_warm, use_warm,
     return code, it, res, gap, f, bnorm, eta_x, eta_u, u0, y
 
 
+#: the helpers the loop kernel calls, compiled with it (the tests run them as plain Python)
+LOOP_HELPERS = ("_mvT", "_chol_rows", "_cho_solve_inplace", "_back_solve_inplace", "_u_of_q", "_recon",
+                "_absmax", "_fallback_w", "_check", "_eqp_loops", "_final_code")
+
 if HAVE_NUMBA:
-    _mvT = _numba.njit(cache=True)(_mvT)
-    _chol_rows = _numba.njit(cache=True)(_chol_rows)
-    _cho_solve_inplace = _numba.njit(cache=True)(_cho_solve_inplace)
-    _back_solve_inplace = _numba.njit(cache=True)(_back_solve_inplace)
-    _u_of_q = _numba.njit(cache=True)(_u_of_q)
-    _recon = _numba.njit(cache=True)(_recon)
-    _absmax = _numba.njit(cache=True)(_absmax)
-    _fallback_w = _numba.njit(cache=True)(_fallback_w)
-    _check = _numba.njit(cache=True)(_check)
-    _eqp_loops = _numba.njit(cache=True)(_eqp_loops)
-    _final_code = _numba.njit(cache=True)(_final_code)
+    for _name in LOOP_HELPERS:
+        globals()[_name] = _numba.njit(cache=True)(globals()[_name])
     _solve_compiled = _numba.njit(cache=True)(_solve_loops)
 else:  # pragma: no cover
     _solve_compiled = None
