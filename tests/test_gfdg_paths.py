@@ -378,7 +378,8 @@ def test_an_ill_conditioned_working_set_is_refined_in_every_kernel(monkeypatch, 
     solution in the q coordinates first, where rounding alone can miss tol; it then polished
     with GFDG, which stopped on its q-space test at a worse point (x0 = (1.0, 0.5): residual
     6e-5, "max_iter" after 6 iterations, where the numpy kernel, whose sorted working set
-    rounds differently, passed that test and refined to 4.6e-11)."""
+    rounds differently, passed that test and refined to 4.6e-11; the numpy kernel failed the
+    same way at x0 = (0.5, 1.0))."""
     qp = _qp(**REFINE_QP)
     s = _solver(monkeypatch, qp, path, tol=1e-6)
     n = 0
@@ -393,7 +394,7 @@ def test_an_ill_conditioned_working_set_is_refined_in_every_kernel(monkeypatch, 
         assert np.max(np.abs(qp.Aeq @ z - _b(d))) <= 1e-6 * bnorm      # recomputed here
         # the KKT point of cvxpy's active set: to rounding where the working set's solution was
         # refined (measured 1e-11 of the box), to the tolerance (1e-6 of the box) where the
-        # result met tol by the GFDG phase (two states: 3e-7, 6.5e-7 of the box's width 2.5)
+        # result met tol by the GFDG phase (two states: 3.1e-7 and 6.5e-7; the box is 2.5 wide)
         _, w, _, _ = _exact_kkt(qp, d, _cvxpy(qp, d)[2])
         assert np.max(np.abs(_w(qp, r, d) - w)) <= 1e-6 * np.max(d.ub - d.lb), x0
         n += 1
