@@ -392,9 +392,10 @@ def test_an_ill_conditioned_working_set_is_refined_in_every_kernel(monkeypatch, 
         bnorm = max(1.0, np.abs(_b(d)).max())
         z = np.concatenate((r.eta_x - d.eta_x_ref, _w(qp, r, d)))
         assert np.max(np.abs(qp.Aeq @ z - _b(d))) <= 1e-6 * bnorm      # recomputed here
-        # the KKT point of cvxpy's active set: to rounding where the working set's solution was
-        # refined (measured 1e-11 of the box), to the tolerance (1e-6 of the box) where the
-        # result met tol by the GFDG phase (two states: 3.1e-7 and 6.5e-7; the box is 2.5 wide)
+        # the KKT point of cvxpy's active set: to rounding for most states (measured 1e-11 of
+        # the box), to the tolerance (1e-6 of the box) where the result stopped as soon as it
+        # met tol (two states, residuals 5e-7 and 7e-7: w' off by 3.1e-7 and 6.5e-7; the box
+        # is 2.5 wide)
         _, w, _, _ = _exact_kkt(qp, d, _cvxpy(qp, d)[2])
         assert np.max(np.abs(_w(qp, r, d) - w)) <= 1e-6 * np.max(d.ub - d.lb), x0
         n += 1
