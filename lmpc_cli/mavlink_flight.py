@@ -54,6 +54,8 @@ from .validate import nonnegative, positive
 
 COMMAND_TRIES = 3
 SAFE_MODE_REPEAT = 3
+#: the defaults of the MAVLink flight's options (fly_mavlink and check_options)
+SAFE_MODE, START_TOLERANCE_M, AUTOPILOT = "land", 0.5, "px4"
 RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed",
            5: "in progress", 6: "cancelled"}
 
@@ -114,8 +116,8 @@ class _Session:
         return None
 
 
-def check_options(safe_mode: str = "land", start_tolerance_m: float = 0.5, prestream_s: float | None = None,
-                  autopilot: str = "px4") -> mv.Autopilot:
+def check_options(safe_mode: str = SAFE_MODE, start_tolerance_m: float = START_TOLERANCE_M,
+                  prestream_s: float | None = None, autopilot: str = AUTOPILOT) -> mv.Autopilot:
     """The MAVLink flight's options checked (ConfigError naming the option), the defaults
     :func:`fly_mavlink`'s; the Autopilot."""
     ap = mv.autopilot(autopilot)
@@ -131,9 +133,9 @@ def check_options(safe_mode: str = "land", start_tolerance_m: float = 0.5, prest
 def fly_mavlink(plan: Plan, plan_sha256: str, cfg: ExperimentConfig, opts: FlyOptions, url: str,
                 progress: Callable[[int, int], None] | None = None, *, handshake_timeout_s: float = 3.0,
                 prestream_s: float | None = None, ack_timeout_s: float = 0.5, lock_states: int = 5,
-                safe_mode: str = "land", start_tolerance_m: float = 0.5, heartbeat_s: float = 0.5,
+                safe_mode: str = SAFE_MODE, start_tolerance_m: float = START_TOLERANCE_M, heartbeat_s: float = 0.5,
                 vehicle_heartbeat_timeout_s: float = 3.0, safe_mode_ack_s: float = 0.1,
-                autopilot: str = "px4", rt_priority: int | None = None,
+                autopilot: str = AUTOPILOT, rt_priority: int | None = None,
                 vehicle: mv.MavlinkVehicle | None = None, controller=None,
                 clock: Callable[[], float] = time.perf_counter,
                 sleep: Callable[[float], None] = time.sleep) -> Flight:
