@@ -21,11 +21,12 @@ import warnings
 
 import numpy as np
 import pytest
+import yaml
 
 from lmpc_cli import problem
-from lmpc_cli.models import LinearModel
+from lmpc_cli.models import LinearModel, make_model
 from lmpc_cli.solvers import gfdg
-from tests.helpers import two_state_model
+from tests.helpers import USER_YAML, two_state_model
 from tests.test_gfdg_paths import PATHS, _qp, _solver
 from tests.test_gfdg_survivors import _overflowing_data
 
@@ -214,17 +215,13 @@ def test_fallback_where_e_itself_is_nan_keeps_zero_in_the_box(monkeypatch, path,
 
 
 def _double_integrator_qp():
-    """Three decoupled damped double integrators (x'' = -0.5 x' + u, |u| <= 1), a user's model
-    of tests/test_codegen.py, s = 4 at lambda = 5, Q = diag(100, 100, 100, 1, 1, 1), R = 0.01 I."""
-    A = np.zeros((6, 6))
-    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
-    A[3, 3] = A[4, 4] = A[5, 5] = -0.5
-    B = np.zeros((6, 3))
-    B[3, 0] = B[4, 1] = B[5, 2] = 1.0
-    m = LinearModel(A=A, B=B, G=np.eye(6), u_min=-np.ones(3), u_max=np.ones(3), u_hover=np.zeros(3),
-                    state_names=("x", "y", "z", "vx", "vy", "vz"), input_names=("u1", "u2", "u3"),
-                    state_units=("m",) * 3 + ("m/s",) * 3, input_units=("-",) * 3)
-    return problem.build(m, problem.make_basis(4, 5.0), np.diag([100.0, 100, 100, 1, 1, 1]), 0.01 * np.eye(3))
+    """The stage QP of tests/helpers.py's USER_YAML (the user's model of tests/test_codegen.py:
+    three decoupled damped double integrators, x'' = -0.5 x' + u, |u| <= 1; its basis, Q, R)."""
+    cfg = yaml.safe_load(USER_YAML)
+    spec = {k: v for k, v in cfg["model"].items() if k != "kind"}
+    c = cfg["controller"]
+    return problem.build(make_model(**spec), problem.make_basis(cfg["basis"]["s"], cfg["basis"]["lambda"]),
+                         np.diag(c["Q"]).astype(float), np.diag(c["R"]))
 
 
 @pytest.mark.parametrize("path", PATHS)
