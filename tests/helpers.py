@@ -34,9 +34,16 @@ def circle_variant(tmp_dir: Path, period: float, lead_in: float, lead_out: float
                                                 "lead_in": lead_in, "lead_out": lead_out}))
 
 
-#: the helpers of GFDG's loop kernel (lmpc_cli.solvers.gfdg): the tests that run the kernel as
-#: plain Python (what mutation testing reaches) put their ``py_func`` in place of each
-GFDG_LOOP_HELPERS = gfdg.LOOP_HELPERS
+def loop_kernel_as_python(monkeypatch, solver: gfdg.GFDGSolver) -> gfdg.GFDGSolver:
+    """``solver`` (built with ``backend="numpy"``) made to run GFDG's loop kernel, helpers
+    included, as plain Python (their ``py_func`` when numba is installed): what mutation
+    testing, with numba hidden, can reach of the compiled path."""
+    for name in gfdg.LOOP_HELPERS:
+        f = getattr(gfdg, name)
+        monkeypatch.setattr(gfdg, name, getattr(f, "py_func", f))
+    monkeypatch.setattr(gfdg, "_solve_compiled", getattr(gfdg._solve_loops, "py_func", gfdg._solve_loops))
+    solver._cargs = solver._kernel_args()
+    return solver
 
 
 def two_state_model(m: int = 1) -> LinearModel:

@@ -34,7 +34,7 @@ from scipy.optimize import linprog
 
 from lmpc_cli import problem
 from lmpc_cli.solvers import gfdg
-from tests.helpers import GFDG_LOOP_HELPERS, two_state_model
+from tests.helpers import loop_kernel_as_python, two_state_model
 
 PATHS = ["numpy", "loops"] + (["numba"] if gfdg.HAVE_NUMBA else [])
 
@@ -56,16 +56,7 @@ def _solver(monkeypatch, qp, path, **kw):
     if path == "numba":
         return gfdg.GFDGSolver(qp, backend="numba", **kw)
     s = gfdg.GFDGSolver(qp, backend="numpy", **kw)
-    if path == "loops":
-        for name in GFDG_LOOP_HELPERS:
-            f = getattr(gfdg, name)
-            monkeypatch.setattr(gfdg, name, getattr(f, "py_func", f))
-        monkeypatch.setattr(gfdg, "_solve_compiled",
-                            getattr(gfdg._solve_loops, "py_func", gfdg._solve_loops))
-        s._cargs = (s.P, s.G, s.AwT, s.Aw, s.Linv, s._XqT, s._XbT, s.AeqT, s.Hx, s._hx_diag,
-                    s._hx_is_diag, s.hw, s._FinvT, s._U0FT, s._U0T, s.u_min, s.u_max,
-                    s.max_iter, s.max_as, s.tol, s.restart)
-    return s
+    return loop_kernel_as_python(monkeypatch, s) if path == "loops" else s
 
 
 def _dependent_counter(monkeypatch, path):

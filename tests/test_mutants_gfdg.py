@@ -18,22 +18,14 @@ from lmpc_cli import problem
 from lmpc_cli.errors import ConfigError, RunTimeFailure
 from lmpc_cli.models import LinearModel
 from lmpc_cli.solvers import gfdg
-from tests.helpers import GFDG_LOOP_HELPERS, two_state_model
+from tests.helpers import loop_kernel_as_python, two_state_model
 
 
 @pytest.fixture
 def solvers(monkeypatch):
     qp = problem.build(two_state_model(), problem.make_basis(4, 3.0), np.diag([5.0, 1.0]), [[0.3]])
     ref = gfdg.GFDGSolver(qp, backend="numpy")
-    loops = gfdg.GFDGSolver(qp, backend="numpy")
-    for name in GFDG_LOOP_HELPERS:
-        f = getattr(gfdg, name)
-        monkeypatch.setattr(gfdg, name, getattr(f, "py_func", f))
-    monkeypatch.setattr(gfdg, "_solve_compiled", getattr(gfdg._solve_loops, "py_func", gfdg._solve_loops))
-    loops._cargs = (loops.P, loops.G, loops.AwT, loops.Aw, loops.Linv, loops._XqT, loops._XbT,
-                    loops.AeqT, loops.Hx, loops._hx_diag, loops._hx_is_diag, loops.hw,
-                    loops._FinvT, loops._U0FT, loops._U0T, loops.u_min, loops.u_max,
-                    loops.max_iter, loops.max_as, loops.tol, loops.restart)
+    loops = loop_kernel_as_python(monkeypatch, gfdg.GFDGSolver(qp, backend="numpy"))
     return qp, ref, loops
 
 
@@ -110,11 +102,6 @@ def test_loop_kernel_refusals(solvers):
         loops.solve(d, warm=np.zeros(3))
 
 
-def _cargs(s):
-    return (s.P, s.G, s.AwT, s.Aw, s.Linv, s._XqT, s._XbT, s.AeqT, s.Hx, s._hx_diag, s._hx_is_diag,
-            s.hw, s._FinvT, s._U0FT, s._U0T, s.u_min, s.u_max, s.max_iter, s.max_as, s.tol, s.restart)
-
-
 @pytest.mark.parametrize("Q", [np.diag([5.0, 1.0]), np.array([[5.0, 1.5], [1.5, 1.0]])])
 @pytest.mark.parametrize("max_iter", [1, 2, 2000])
 def test_loop_kernel_reports_its_own_residual_gap_and_cost(solvers, Q, max_iter):
@@ -128,7 +115,7 @@ def test_loop_kernel_reports_its_own_residual_gap_and_cost(solvers, Q, max_iter)
         y0 = np.zeros(qp.n * qp.s + qp.n)
         code, it, res, gap, f, bnorm, eta_x, eta_u, u0, y = loops(
             np.array(d.b_dyn), np.array(d.b_0), np.array(d.lb), np.array(d.ub), np.array(d.eta_x_ref),
-            np.array(d.eta_u_ref), y0, False, *_cargs(s))
+            np.array(d.eta_u_ref), y0, False, *s._kernel_args())
         b = np.concatenate([d.b_dyn, d.b_0])
         ex = eta_x - d.eta_x_ref
         w = qp.F @ (eta_u - d.eta_u_ref)
@@ -147,7 +134,7 @@ def test_loop_kernel_reports_its_own_residual_gap_and_cost(solvers, Q, max_iter)
 
 def _loops_solver(qp, **opts):
     s = gfdg.GFDGSolver(qp, backend="numpy", **opts)
-    s._cargs = _cargs(s)
+    s._cargs = s._kernel_args()
     return s
 
 

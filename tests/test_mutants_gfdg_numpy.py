@@ -18,7 +18,7 @@ import pytest
 from lmpc_cli import problem
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.solvers import gfdg
-from tests.helpers import GFDG_LOOP_HELPERS, two_state_model
+from tests.helpers import loop_kernel_as_python, two_state_model
 
 
 def _qp(m=1):
@@ -31,16 +31,7 @@ def _qp(m=1):
 def _pair(monkeypatch, qp, **kw):
     """A numpy-kernel solver and a loop-kernel (plain Python) solver with the same options."""
     ref = gfdg.GFDGSolver(qp, backend="numpy", **kw)
-    loops = gfdg.GFDGSolver(qp, backend="numpy", **kw)
-    for name in GFDG_LOOP_HELPERS:
-        f = getattr(gfdg, name)
-        monkeypatch.setattr(gfdg, name, getattr(f, "py_func", f))
-    monkeypatch.setattr(gfdg, "_solve_compiled",
-                        getattr(gfdg._solve_loops, "py_func", gfdg._solve_loops))
-    loops._cargs = (loops.P, loops.G, loops.AwT, loops.Aw, loops.Linv, loops._XqT, loops._XbT,
-                    loops.AeqT, loops.Hx, loops._hx_diag, loops._hx_is_diag, loops.hw,
-                    loops._FinvT, loops._U0FT, loops._U0T, loops.u_min, loops.u_max,
-                    loops.max_iter, loops.max_as, loops.tol, loops.restart)
+    loops = loop_kernel_as_python(monkeypatch, gfdg.GFDGSolver(qp, backend="numpy", **kw))
     return ref, loops
 
 

@@ -1013,10 +1013,7 @@ class GFDGSolver:
         self._zeros_u = np.zeros(nw)
         self._cargs = None
         if self.backend == "numba":
-            self._cargs = (self.P, self.G, self.AwT, self.Aw, self.Linv, self._XqT, self._XbT,
-                           self.AeqT, self.Hx, self._hx_diag, self._hx_is_diag, self.hw,
-                           self._FinvT, self._U0FT, self._U0T, self.u_min, self.u_max,
-                           self.max_iter, self.max_as, self.tol, self.restart)
+            self._cargs = self._kernel_args()
             _compile_for(self)
         self._sizes = (nx, n, nw, nw, nx, nw)
 
@@ -1057,6 +1054,13 @@ class GFDGSolver:
             return SolveResult(_status_name(code), eta_x, eta_u, u0, it, res, y)
         self._check_shapes(arrs, warm)
         return self._solve_numpy(data, warm)
+
+    def _kernel_args(self) -> tuple:
+        """The loop kernel's arguments after the stage data and the warm start: the problem's
+        matrices and the options (``_solve_loops``' signature from ``P`` on)."""
+        return (self.P, self.G, self.AwT, self.Aw, self.Linv, self._XqT, self._XbT, self.AeqT, self.Hx,
+                self._hx_diag, self._hx_is_diag, self.hw, self._FinvT, self._U0FT, self._U0T,
+                self.u_min, self.u_max, self.max_iter, self.max_as, self.tol, self.restart)
 
     def _check_shapes(self, arrs: tuple, warm: np.ndarray | None) -> None:
         sizes = self._sizes
