@@ -93,11 +93,7 @@ def generate(cfg: ExperimentConfig, learned: Learned | None = None,
     offsets = np.array([i for i in model.offset_states() if spec[i]], dtype=int)
 
     W = N_pred * T
-    if (s - 1) * math.log10(max(2.0 * lam * W, 1.0)) > POLY_DIGITS_MAX:
-        raise ConfigError(f"basis.lambda: {lam:g} 1/s is too fast for the window N_pred T = {W:g} s (lambda N_pred T "
-                          f"= {lam * W:.3g}): its {s} Laguerre functions cannot be evaluated over it (the polynomials "
-                          f"of 2 lambda t reach 1e{POLY_DIGITS_MAX:.0f}); lower basis.lambda (the paper: 5 1/s for a "
-                          "1.25 s window)")
+    check_basis_range(s, lam, W)
     J = basis.gramian(s, lam, W, gen.beta)
     A_x, B_u, G_v = dynamics_matrices(model, s, lam)
     S_u = -np.linalg.solve(A_x, B_u)
@@ -269,6 +265,18 @@ def plan_warnings(plan: Plan, cfg: ExperimentConfig, desired: Desired, stats: di
         out.append(f"controller.Q: zero weight on the specified state(s) {', '.join(zero_q)}: the tracker ignores "
                    "the plan there")
     return out
+
+
+def check_basis_range(s: int, lam: float, W: float) -> None:
+    """Refuse a basis that cannot be evaluated over the window ``W = N_pred T`` (s): the Laguerre
+    polynomials of 2 lambda t in (2), of degree s - 1, grow like (2 lambda t)^(s - 1), so
+    ``(s - 1) log10(max(2 lambda W, 1)) > POLY_DIGITS_MAX`` means they overflow there (up to
+    2 lambda t = 1 they stay below e^(1/2) in magnitude, |L_k(x)| <= e^(x/2), whatever s)."""
+    if (s - 1) * math.log10(max(2.0 * lam * W, 1.0)) > POLY_DIGITS_MAX:
+        raise ConfigError(f"basis.lambda: {lam:g} 1/s is too fast for the window N_pred T = {W:g} s (lambda N_pred T "
+                          f"= {lam * W:.3g}): its {s} Laguerre functions cannot be evaluated over it (the polynomials "
+                          f"of 2 lambda t reach 1e{POLY_DIGITS_MAX:.0f}); lower basis.lambda (the paper: 5 1/s for a "
+                          "1.25 s window)")
 
 
 def plan_intervals(duration: float, T: float) -> int:

@@ -119,3 +119,48 @@ def test_a_lambda_too_fast_to_evaluate_is_named_not_an_internal_error(tmp_path):
     # an absurd window is a warning, not this error (lambda N_pred T = 5000: the basis still evaluates)
     w = _warnings(write_config(tmp_path, CONFIGS / "circle.yaml", generation={"T": 40.0}))
     assert w[0] == "generation.T: one interval (40 s) is longer than the task (6 s)"
+
+
+@pytest.mark.parametrize("s, lam, W, refused", [
+    (16, 5e19, 1.0, False),  # 2 lambda W = 1e20: 15 x 20 = 300 digits, the limit itself
+    (16, 5e18, 100.0, True),  # 2 lambda W = 1e21: 315 digits
+    (1000, 0.5, 1.0, False),  # 2 lambda W = 1: the polynomials stay small whatever s
+    (1000, 0.25, 1.0, False),
+    (1, 1e300, 1.0, False),  # s = 1: tau_1 has no polynomial factor
+])
+def test_the_basis_range_check_at_its_limit(s, lam, W, refused):
+    """``check_basis_range``: refused when (s - 1) log10(max(2 lambda W, 1)) exceeds 300, the
+    decimal digits of the largest double (the powers of ten used here are exact doubles)."""
+    import math
+
+    from lmpc_cli.errors import ConfigError
+    from lmpc_cli.generate import check_basis_range
+
+    assert math.log10(1e20) == 20.0 and 2.0 * 5e19 * 1.0 == 1e20 and 2.0 * 5e18 * 100.0 == 1e21
+    if not refused:
+        check_basis_range(s, lam, W)
+        return
+    with pytest.raises(ConfigError) as exc:
+        check_basis_range(s, lam, W)
+    assert str(exc.value) == (
+        "basis.lambda: 5e+18 1/s is too fast for the window N_pred T = 100 s (lambda N_pred T = 5e+20): its 16 "
+        "Laguerre functions cannot be evaluated over it (the polynomials of 2 lambda t reach 1e300); lower "
+        "basis.lambda (the paper: 5 1/s for a 1.25 s window)")
+
+
+def test_the_box_binds_line_compares_with_the_same_plan_without_the_box(tmp_path):
+    """A 30 cm circle in 1.2 s for the point mass (a_max 2 m/s^2): the box binds in most
+    intervals and y is missed by more than 10 times what the basis resolves. The free fit the
+    line quotes is the fit of the same generation with a box that never binds (a_max 1e6, where
+    every interval takes the exact KKT solve, as generate's free fit does)."""
+    traj = {"kind": "circle", "diameter": 0.3, "period": 1.2, "specify_yaw": False, "lead_in": 0.5,
+            "lead_out": 0.5}
+    plan = generate(load_config(write_config(tmp_path, CONFIGS / "point_mass.yaml", trajectory=traj)))
+    free = generate(load_config(write_config(tmp_path, CONFIGS / "point_mass.yaml", trajectory=traj,
+                                             model={"kind": "point_mass", "a_max": 1e6})))
+    assert free.stats["intervals_with_active_box"] == 0 and plan.stats["intervals_with_active_box"] > 0
+    fit, free_fit = plan.stats["rms_fit"][1], free.stats["rms_fit"][1]  # y
+    assert fit > 10 * free_fit and fit > 0.01 * 0.3
+    w = json.loads(plan.stats["warnings"])
+    assert f"trajectory: the plan misses y by {fit:.3g} m RMS over the task, {fit / free_fit:.0f}x the " \
+           f"{free_fit:.3g} m the basis fits without the input box (the box binds; the desired y spans 0.3 m)" in w, w
