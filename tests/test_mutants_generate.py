@@ -1,6 +1,8 @@
 """Mutation-testing tests of lmpc_cli.generate's helpers (issue 13): sample_plan, verify_plan,
 fit_errors, check_size, the window lookup and projection, and the KKT solve, against formulas
-written out here (explicit basis evaluation, quadrature, np.linalg.solve) on one short plan.
+written out here (explicit basis evaluation, quadrature, np.linalg.solve) on one short plan;
+generate() on small configs; and the branches of _solve_interval, _kkt, _ill_conditioned and
+_diagnose on QPs built with a known optimum (KKT certificates, cvxpy as an independent solver).
 """
 
 from __future__ import annotations
@@ -541,3 +543,379 @@ def test_an_answer_outside_the_box_is_never_kept(tmp_path, monkeypatch, side, by
     with pytest.raises(InfeasibleError, match=r"^interval j=3 \(t = 0\.150 s\)"):
         gen.generate(cfg)
     assert len(calls) == 4
+
+
+# ----------------------------------------------------------------------------- verify_plan on plans written out
+# A one-interval plan of the two-state model with s = 2, written down from the closed form of the
+# basis (2): tau_1(t) = sqrt(2 lam) e^{-lam t}, tau_2(t) = sqrt(2 lam) e^{-lam t} (1 - 2 lam t).
+
+
+def _tau2(t, lam):
+    """tau(t) and d tau / dt for s = 2 from eq. (2), by hand (no basis module)."""
+    t = np.asarray(t, dtype=float)
+    g = np.sqrt(2 * lam) * np.exp(-lam * t)
+    tau = np.stack([g, g * (1 - 2 * lam * t)], axis=-1)
+    dtau = np.stack([-lam * g, -lam * g * (1 - 2 * lam * t) - 2 * lam * g], axis=-1)
+    return tau, dtau
+
+
+def _plan2(eta_x, eta_u, lam=2.0, T=1.0, t_constraints=(0.0,)):
+    """A SimpleNamespace with what verify_plan reads: one interval, x_b = 0, eta_v = 0, x and u
+    sampled every 0.25 s from the closed form (so sampling_error is 0)."""
+    import types
+
+    from tests.helpers import two_state_model
+
+    model = two_state_model()
+    eta_x, eta_u = np.atleast_2d(eta_x).astype(float), np.atleast_2d(eta_u).astype(float)
+    t = np.arange(0.0, T, 0.25)
+    tau = _tau2(t, lam)[0]
+    x = np.stack([tau @ eta_x[0, 2 * i:2 * i + 2] for i in range(model.n)], axis=1)
+    u = (tau @ eta_u[0])[:, None]
+    return types.SimpleNamespace(model=model, s=2, lam=lam, T=T, N=1, eta_x=eta_x, eta_u=eta_u,
+                                 eta_v=np.zeros((1, 2 * model.nv)), x_b=np.zeros((1, model.n)),
+                                 t_constraints=np.array(t_constraints), t=t, x=x, u=u)
+
+
+def _dyn_coefficients(p):
+    """The coefficients of the residual r(t) = A x + B u + G v - dx/dt of (20), from r at two times
+    (r is in the span of tau_1, tau_2 for each state): the time-domain meaning of
+    A_x eta_x + B_u eta_u + G_v eta_v, with no Kronecker product or M_lambda."""
+    tq = np.array([0.1, 0.7])
+    tau, dtau = _tau2(tq, p.lam)
+    ex = p.eta_x[0].reshape(p.model.n, 2)
+    x, dx = tau @ ex.T, dtau @ ex.T
+    u = (tau @ p.eta_u[0])[:, None]
+    r = x @ p.model.A.T + u @ p.model.B.T - dx  # v = 0
+    return np.linalg.solve(tau, r).T.reshape(-1)  # (n s,), state-major
+
+
+def test_verify_plan_dynamics_residual_is_scaled_by_the_largest_coefficient():
+    """dynamics_residual = max|A_x eta_x + B_u eta_u + G_v eta_v| / max(max|eta_x|, max|eta_u|) (20):
+    the scale counts eta_x (a plan with eta_u = 0 gives a residual of order 1, not 1e300), has no
+    floor of 1 (coefficients of 1e-4 keep a residual of order 1) and is 0, not 0/0, for the zero plan."""
+    rng = np.random.default_rng(11)
+    ex = rng.uniform(-1.0, 1.0, (1, 4))
+    p = _plan2(ex, np.zeros((1, 2)))
+    r = gen.verify_plan(p)
+    dyn = _dyn_coefficients(p)
+    assert np.max(np.abs(dyn)) > 0.1  # not a trajectory of the model: a residual to scale
+    assert r["dynamics_residual"] == pytest.approx(np.max(np.abs(dyn)) / np.max(np.abs(ex)), rel=1e-9)
+    assert r["sampling_error"] <= 1e-12
+    # all coefficients below 1e-3: the ratio, not max|dyn| itself
+    ex, eu = 1e-4 * rng.uniform(-1.0, 1.0, (1, 4)), 1e-4 * np.array([[0.3, -0.8]])
+    p = _plan2(ex, eu)
+    dyn = _dyn_coefficients(p)
+    r = gen.verify_plan(p)
+    assert r["dynamics_residual"] == pytest.approx(np.max(np.abs(dyn)) / max(np.max(np.abs(ex)), 0.8e-4),
+                                                   rel=1e-9)
+    assert r["dynamics_residual"] > 0.1
+    # the zero plan: every residual 0.0 (no division 0 / 0)
+    r = gen.verify_plan(_plan2(np.zeros((1, 4)), np.zeros((1, 2))))
+    assert r == {"dynamics_residual": 0.0, "state_continuity": 0.0, "input_continuity": 0.0,
+                 "box_violation_instants": 0.0, "box_violation_between": 0.0, "sampling_error": 0.0}
+
+
+def test_verify_plan_box_between_instants_on_the_1ms_grid():
+    """box_violation_between is the largest violation of (23) over [0, T) on a 1 ms grid, 0 when
+    the input stays inside: u = b (tau_2 - tau_1) = -2 lam b sqrt(2 lam) t e^{-lam t} is 0 at the
+    only instant t_1 = 0 (no violation there) and peaks at t = 1/lam = 0.5 s (on the grid) at
+    -2 b sqrt(2 lam) / e; with lam = 2, b = -1.5 that is 6/e = 2.207 > u_max = 1.5."""
+    lam, b = 2.0, -1.5
+    p = _plan2(np.zeros((1, 4)), np.array([[-b, b]]), lam=lam)
+    tt = np.linspace(0.0, 1.0, 2001)
+    u = -2 * lam * b * np.sqrt(2 * lam) * tt * np.exp(-lam * tt)
+    np.testing.assert_allclose(_tau2(tt, lam)[0] @ p.eta_u[0], u, atol=1e-12)  # the closed form
+    peak = -2 * b * np.sqrt(2 * lam) / np.e
+    assert peak == pytest.approx(6 / np.e) and peak > p.model.u_max[0]
+    r = gen.verify_plan(p)
+    assert r["box_violation_instants"] == 0.0
+    assert r["box_violation_between"] == pytest.approx(peak - p.model.u_max[0], abs=1e-9)
+    # scaled to a peak of 1.2 < u_max (and u >= 0 > u_min): inside the box everywhere
+    q = _plan2(np.zeros((1, 4)), 1.2 / peak * p.eta_u, lam=lam)
+    r = gen.verify_plan(q)
+    assert r["box_violation_between"] == 0.0 and r["box_violation_instants"] == 0.0
+
+
+# ----------------------------------------------------------------------------- _solve_interval: the branches
+
+
+def _assert_box_qp_optimum(H, f, C, d, F, lb, ub, e, tol=1e-9):
+    """e is the optimum of min 1/2 e^T H e + f^T e s.t. C e = d, lb <= F e <= ub (H > 0): it is
+    feasible and meets the KKT conditions, H e + f + C^T nu + F_u^T mu_u - F_l^T mu_l = 0 with
+    mu >= 0 on the bounds it meets (a certificate: no other point is cheaper)."""
+    w = F @ e
+    np.testing.assert_allclose(C @ e, d, rtol=1e-12, atol=1e-12)
+    assert np.all(w <= ub + tol) and np.all(w >= lb - tol)
+    up, lo = np.abs(w - ub) <= tol, np.abs(w - lb) <= tol
+    A = np.vstack([C, F[up], -F[lo]])
+    g = H @ e + f
+    mult = np.linalg.lstsq(A.T, -g, rcond=None)[0]
+    np.testing.assert_allclose(A.T @ mult, -g, atol=1e-9 * max(1.0, np.max(np.abs(g))))
+    assert np.all(mult[C.shape[0]:] >= -1e-9)
+    return up | lo
+
+
+def _decoupled_qp(d_scale):
+    """A QP whose equalities fix the row space of C and whose box acts in its null space only:
+    C (2 x 5) and Z (5 x 3) orthonormal and orthogonal, H = [C; Z^T]^T diag(h) [C; Z^T], F = B Z^T,
+    f = -Z h_z y_free. Then e = C^T d + Z y with y the box QP min 1/2 y^T diag(h_z) y - (h_z
+    y_free)^T y s.t. lb <= B y <= ub, whatever |d|; y_free = (2, -1, 0.5) leaves the box."""
+    Qo = np.linalg.qr(np.random.default_rng(5).standard_normal((5, 5)))[0]
+    C, Z = Qo[:, :2].T, Qo[:, 2:]
+    h = np.array([1.0, 2.0, 3.0, 1.5, 0.5])
+    H = Qo @ np.diag(h) @ Qo.T
+    H = 0.5 * (H + H.T)
+    B = np.array([[1.0, 0.5, 0.0], [0.0, 1.0, -1.0]])
+    y_free = np.array([2.0, -1.0, 0.5])
+    f = -Z @ (h[2:] * y_free)
+    d = d_scale * np.array([1.0, -0.7])
+    return H, f, C, d, B @ Z.T, np.full(2, -0.5), np.full(2, 0.5), (Z, B, h[2:], y_free)
+
+
+def test_solve_interval_large_equality_right_hand_side_is_consistent(monkeypatch):
+    """The particular solution e_p of C e = d is refused only if its residual exceeds 1e-8
+    max(1, |d|): with |d| = 1e6 the least-squares rounding (~1e-10) is far below 1e-2 and the box
+    QP is solved, its optimum e = C^T d + Z y* (y* from cvxpy on the reduced QP, an independent
+    solve, and the KKT certificate of the full QP)."""
+    import cvxpy
+
+    H, f, C, d, F, lb, ub, (Z, B, hz, y_free) = _decoupled_qp(1e6)
+    e_p = np.linalg.lstsq(C, d, rcond=None)[0]
+    res = np.max(np.abs(C @ e_p - d))
+    assert 1e-8 / 1e6 < res < 1e-8 * 1e6  # a rounding residual, larger than 1e-8 / |d|
+    e_free = C.T @ d + Z @ y_free  # the KKT point without the box: outside it
+    assert np.max(np.abs(F @ e_free)) > 1.0
+    y = cvxpy.Variable(3)
+    cvxpy.Problem(cvxpy.Minimize(0.5 * cvxpy.sum(cvxpy.multiply(hz, cvxpy.square(y))) - (hz * y_free) @ y),
+                  [B @ y <= ub, B @ y >= lb]).solve(solver=cvxpy.CLARABEL)
+    ref = C.T @ d + Z @ y.value
+    solves = []
+    real = cvxpy.Problem.solve
+    monkeypatch.setattr(cvxpy.Problem, "solve", lambda self, *a, **k: solves.append(1) or real(self, *a, **k))
+    e = gen._solve_interval(H, f, C, d, F, lb, ub)
+    assert e is not None and solves == [1]  # past the e_p check, one QP solve
+    np.testing.assert_allclose(e, ref, rtol=0, atol=1e-7)
+    act = _assert_box_qp_optimum(H, f, C, d, F, lb, ub, e)
+    assert np.all(act)  # both bounds bind
+
+
+def test_solve_interval_inconsistent_equalities_by_3e_8_give_none(monkeypatch):
+    """Two equal rows of C asking for values 3e-8 apart (|d| < 1): no e meets both within
+    1e-8 max(1, |d|) (the best misses each by 1.5e-8), so no plan for the interval, even though a
+    QP solver would happily return a point; the KKT fast path fails first (same rows)."""
+    rng = np.random.default_rng(7)
+    A = rng.standard_normal((5, 5))
+    H, f = A @ A.T + np.eye(5), 0.2 * rng.uniform(-1, 1, 5)
+    c = np.array([0.3, -0.6, 0.2, 0.5, -0.1])
+    C, d = np.vstack([c, c]), np.array([0.4, 0.4 + 3e-8])
+    F = np.eye(5)[:2]
+    lb, ub = np.full(2, -0.05), np.full(2, 0.05)
+    kkt = gen._kkt
+    first = []
+    monkeypatch.setattr(gen, "_kkt", lambda *a: first.append(kkt(*a)) or first[-1])
+    assert gen._solve_interval(H, f, C, d, F, lb, ub) is None
+    assert len(first) == 1 and first[0] is None  # the KKT solve refused it: the e_p check decided
+
+
+def _widen_of(prob, lb, ub):
+    """How far a QP of _solve_interval widens the box: its constraints are Fr y <= ub - c0 + w and
+    Fr y >= lb - c0 - w (cvxpy keeps them as Fr y <= ub - c0 + w and lb - c0 - w <= Fr y), so the
+    two constants differ by ub - lb + 2 w."""
+    upper, lower = prob.constraints
+    up, lo = upper.args[1].value, lower.args[0].value
+    return 0.5 * ((up - lo) - (ub - lb))
+
+
+def test_solve_interval_retries_with_a_box_widened_by_1e_9(monkeypatch):
+    """If Clarabel fails on the exact box, the QP is solved once more with the box widened by 1e-9
+    times its range (at least 1e-9), and the polished answer is still the exact optimum of the
+    exact box: the same as an independent solve, within the box to 1e-9."""
+    import cvxpy
+
+    H, f, C, d, F, lb, ub = list(_random_qps(16))[6]  # three bounds active at the optimum
+    x = cvxpy.Variable(5)
+    cvxpy.Problem(cvxpy.Minimize(0.5 * cvxpy.quad_form(x, cvxpy.psd_wrap(H)) + f @ x),
+                  [C @ x == d, F @ x <= ub, F @ x >= lb]).solve(solver=cvxpy.CLARABEL)
+    ref = x.value
+    np.testing.assert_allclose(ref, _qp_optimum(H, f, C, d, F, lb, ub)[0], atol=1e-7)
+    real = cvxpy.Problem.solve
+    widen = []
+
+    def fail_first(self, *a, **k):
+        widen.append(_widen_of(self, lb, ub))
+        if len(widen) == 1:
+            raise cvxpy.error.SolverError("made to fail")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(cvxpy.Problem, "solve", fail_first)
+    e = gen._solve_interval(H, f, C, d, F, lb, ub)
+    assert len(widen) == 2
+    np.testing.assert_allclose(widen[0], 0.0, atol=1e-12)  # the exact box first
+    np.testing.assert_allclose(widen[1], 1e-9 * max(1.0, np.max(ub - lb)), rtol=1e-3)
+    np.testing.assert_allclose(e, ref, atol=1e-7)
+    assert np.all(F @ e <= ub + 1e-9) and np.all(F @ e >= lb - 1e-9)
+    assert np.sum(_assert_box_qp_optimum(H, f, C, d, F, lb, ub, e)) == 3
+
+
+def _one_bound_qp(side):
+    """A QP with a known optimum e*: row 0 of the box [-0.75, 0.75]^2 binds at e* (on ``side``,
+    multiplier 1), row 1 is 1.75e-6 inside u_max there; f is made from the KKT conditions
+    H e* + f + C^T nu + mu F_0^T = 0 (mu = 1 at u_max, -1 at u_min)."""
+    rng = np.random.default_rng(2)
+    A = rng.standard_normal((5, 5))
+    H = A @ A.T + np.eye(5)
+    C, F = rng.standard_normal((1, 5)), rng.standard_normal((2, 5))
+    lb, ub = np.full(2, -0.75), np.full(2, 0.75)
+    b0 = ub[0] if side == "ub" else lb[0]
+    e_star = np.linalg.lstsq(np.vstack([C, F]), np.r_[0.3, b0, ub[1] - 1.75e-6], rcond=None)[0]
+    f = -H @ e_star - 0.4 * C[0] - (1.0 if side == "ub" else -1.0) * F[0]
+    return H, f, C, C @ e_star, F, lb, ub, e_star
+
+
+@pytest.mark.parametrize("side", ["ub", "lb"])
+def test_solve_interval_polish_fixes_the_bounds_within_1e_6_of_the_range(monkeypatch, side):
+    """The polish treats a bound as active when the QP solver's point is within 1e-6 max(1,
+    max(ub - lb)) of it: here 1.5e-6 (a range of 1.5). With the solver's answer replaced by a point
+    1.25e-6 inside the binding bound, the bound is fixed and the exact optimum e* comes back; with a
+    point exactly on it and 1.75e-6 inside the other bound (where e* is, inactive), only the first
+    is fixed: e* again, not the point with both bounds fixed."""
+    import cvxpy
+
+    H, f, C, d, F, lb, ub, e_star = _one_bound_qp(side)
+    _assert_box_qp_optimum(H, f, C, d, F, lb, ub, e_star, tol=1e-12)
+    e_free = np.linalg.solve(np.block([[H, C.T], [C, np.zeros((1, 1))]]), np.r_[-f, d])[:5]
+    assert (F @ e_free)[0] > ub[0] if side == "ub" else (F @ e_free)[0] < lb[0]  # the QP solver is called
+    real = cvxpy.Problem.solve
+    b0, inward = (ub[0], -1.0) if side == "ub" else (lb[0], 1.0)
+
+    def answer(target):
+        def solve(self, *a, **k):  # the solver's point moved so that F e = target
+            r = real(self, *a, **k)
+            con = self.constraints[0]
+            Fr, c0 = con.args[0].args[0].value, ub - con.args[1].value
+            y = self.variables()[0]
+            y.value = y.value + np.linalg.lstsq(Fr, target - (c0 + Fr @ y.value), rcond=None)[0]
+            return r
+        return solve
+
+    seen = []
+    kkt = gen._kkt
+    monkeypatch.setattr(gen, "_kkt", lambda H, f, Ca, da: seen.append(Ca.shape[0]) or kkt(H, f, Ca, da))
+    for target in (np.array([b0 + inward * 1.25e-6, 0.0]), np.array([b0, ub[1] - 1.75e-6])):
+        monkeypatch.setattr(cvxpy.Problem, "solve", answer(target))
+        seen.clear()
+        e = gen._solve_interval(H, f, C, d, F, lb, ub)
+        assert seen == [1, 2]  # the KKT solve without the box, then with C and the one fixed bound
+        np.testing.assert_allclose(e, e_star, rtol=0, atol=1e-10)
+        np.testing.assert_allclose((F @ e)[0], b0, atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- _kkt: tolerance and fallback
+
+
+def test_kkt_tolerance_scales_with_the_right_hand_side():
+    """The KKT residual is accepted up to 1e-8 max(1, |rhs|): a well-conditioned system with
+    |rhs| = 1e6 (rounding residual ~1e-10, far above 1e-8 / 1e6) is solved, and the answer meets
+    C e = d and H e + f in the row space of C^T (stationarity), relative to 1e6."""
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((4, 4))
+    H = A @ A.T + np.eye(4)
+    f, C, d = 1e6 * rng.standard_normal(4), rng.standard_normal((2, 4)), 1e6 * rng.standard_normal(2)
+    K = np.block([[H, C.T], [C, np.zeros((2, 2))]])
+    rhs = np.r_[-f, d]
+    assert np.max(np.abs(K @ np.linalg.solve(K, rhs) - rhs)) > 1e-8 / np.max(np.abs(rhs))
+    e = gen._kkt(H, f, C, d)
+    assert e is not None
+    np.testing.assert_allclose(C @ e, d, rtol=1e-12, atol=1e-12 * 1e6)
+    g = H @ e + f
+    nu = np.linalg.lstsq(C.T, -g, rcond=None)[0]
+    np.testing.assert_allclose(C.T @ nu, -g, atol=1e-12 * 1e6 * np.linalg.cond(K))
+
+
+def test_kkt_least_squares_fallback_for_a_singular_system():
+    """Equal rows of C make the KKT matrix exactly singular (np.linalg.solve raises): the least-
+    squares fallback returns the solution when the rows agree (C e = d, stationarity with the
+    multipliers of either row) and None when they ask for values 3e-8 apart (the best point misses
+    each by 1.5e-8 > 1e-8 = the tolerance for |rhs| <= 1)."""
+    H, f = np.eye(3), np.array([-0.1, -0.2, 0.3])
+    c = np.array([0.3, -1.2, 0.7])
+    C = np.vstack([c, c])
+    K = np.block([[H, C.T], [C, np.zeros((2, 2))]])
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.solve(K, np.r_[-f, 0.5, 0.5])
+    e = gen._kkt(H, f, C, np.array([0.5, 0.5]))
+    assert e is not None
+    # closed form: min 1/2 |e|^2 + f^T e s.t. c^T e = 0.5 is e = -f + c (0.5 + c^T f) / |c|^2
+    np.testing.assert_allclose(e, -f + c * (0.5 + c @ f) / (c @ c), atol=1e-12)
+    assert gen._kkt(H, f, C, np.array([0.5, 0.5 + 3e-8])) is None
+    assert gen._kkt(H, f, C, np.array([0.5, 0.5 + 1e-8])) is not None  # 5e-9 each: within 1e-8
+
+
+def test_kkt_residual_equal_to_the_tolerance_is_accepted():
+    """The tolerance is inclusive: min 1/2 e_1^2 + e_1 + 1e-8 e_2 s.t. e_1 = -1 has H singular in
+    e_2 (np.linalg.solve raises) and a gradient of exactly 1e-8 = 1e-8 max(1, |rhs|) there, a zero
+    row of K whose residual is exactly 1e-8 whatever the least-squares solution: accepted, e_1 = -1."""
+    H, f = np.diag([1.0, 0.0]), np.array([1.0, 1e-8])
+    C, d = np.array([[1.0, 0.0]]), np.array([-1.0])
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.solve(np.block([[H, C.T], [C, np.zeros((1, 1))]]), np.r_[-f, d])
+    e = gen._kkt(H, f, C, d)
+    assert e is not None
+    np.testing.assert_allclose(e, [-1.0, 0.0], atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- _ill_conditioned, _diagnose
+
+
+def _gramian_quadrature(s, lam, W, beta):
+    """int_0^W e^{-2 beta t} tau(t) tau(t)^T dt by Gauss-Legendre (4 x 80 nodes, exact to rounding
+    for e^{-2 (lam + beta) t} times a polynomial of degree 2 s - 2), tau from eq. (2) with scipy's
+    Laguerre polynomials."""
+    import scipy.special as sp
+
+    x, w = np.polynomial.legendre.leggauss(80)
+    G = np.zeros((s, s))
+    edges = np.linspace(0.0, W, 5)
+    for a, b in zip(edges[:-1], edges[1:]):
+        t = 0.5 * (b - a) * x + 0.5 * (a + b)
+        wt = 0.5 * (b - a) * w * np.exp(-2 * beta * t)
+        L = np.stack([sp.eval_laguerre(i, 2 * lam * t) for i in range(s)], axis=1)
+        tau = np.sqrt(2 * lam) * np.exp(-lam * t)[:, None] * L
+        G += (tau * wt[:, None]).T @ tau
+    return G
+
+
+def test_ill_conditioned_blames_lambda_only_for_the_unweighted_gramian():
+    """The basis is blamed (basis.lambda too slow) when the unweighted Gramian of the window is
+    worse conditioned than 1e10, whatever beta: s = 7, lambda = 0.2 1/s, W = 10 s has an unweighted
+    Gramian of condition 8.7e7 but, with beta = 1, a weighted one of 2.8e12 (the weight shortens
+    the window): the Hessian message; s = 7, lambda = 0.1 1/s, W = 10 s (6.6e11): the lambda message."""
+    H = np.diag([1.0, 1e3, 2.0])
+    c0, c1 = (np.linalg.cond(_gramian_quadrature(7, 0.2, 10.0, beta)) for beta in (0.0, 1.0))
+    assert c0 < 1e9 and c1 > 1e11
+    out = gen._ill_conditioned(3, 0.15, H, (7, 0.2, 10.0, 1.0))
+    assert out == ("interval j=3 (t = 0.150 s): the fit (19) is numerically ill-conditioned (Hessian "
+                   "condition number 1.0e+03); reduce basis.s or generation.beta")
+    c0 = np.linalg.cond(_gramian_quadrature(7, 0.1, 10.0, 0.0))
+    assert c0 > 1e11
+    out = gen._ill_conditioned(3, 0.15, H, (7, 0.1, 10.0, 0.0))
+    assert out.startswith("basis.lambda: 0.1 1/s is too slow for the window N_pred T = 10 s (lambda N_pred T = "
+                          "1): its 7 Laguerre functions are nearly linearly dependent there (Gramian condition "
+                          "number ")
+    assert float(out.split("condition number ")[1].split(")")[0]) == pytest.approx(c0, rel=0.02)
+
+
+def test_diagnose_when_the_slack_lp_fails(monkeypatch):
+    """A solver failure on the slack LP (cvxpy's SolverError) is reported as the continuity
+    constraints (21)-(22)/(24) failing, not raised."""
+    import cvxpy
+
+    def fail(self, *a, **k):
+        raise cvxpy.error.SolverError("made to fail")
+
+    F, lb, ub, t_c = _box4()
+    monkeypatch.setattr(cvxpy.Problem, "solve", fail)
+    out = gen._diagnose(np.eye(5)[:1], np.array([5.0]), F, lb, ub, 4, 0.2, _Names, t_c, np.eye(5))
+    assert out == ("interval j=4 (t = 0.200 s) is infeasible: the continuity constraints (21)-(22)/(24) "
+                   "cannot be met by the model")
