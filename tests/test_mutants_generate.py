@@ -42,6 +42,25 @@ def test_sample_plan_by_hand(plan):
         np.testing.assert_allclose(u[i], plan.eta_u[j].reshape(m, s) @ tau, atol=1e-12)
 
 
+def test_sample_plan_takes_a_boundary_from_the_interval_starting_there():
+    """t = jT belongs to interval j (jT <= t < (j+1)T), also where t / T rounds below j (0.15 /
+    0.05 = 2.9999999999999996): on a plan whose intervals do not join (random coefficients and
+    offsets), x(jT) is interval j's start tau(0)^T eta_x,j + x_b,j, not interval j-1's end."""
+    rng = np.random.default_rng(5)
+    N, n, m, s, lam, T = 4, 2, 1, 3, 5.0, 0.05
+    eta_x, eta_u, x_b = rng.standard_normal((N, n * s)), rng.standard_normal((N, m * s)), rng.standard_normal((N, n))
+    assert 0.15 / T < 3.0
+    t = np.array([0.0, 0.05, 0.1, 0.15, 0.17, 0.2, 0.31])
+    j = np.array([0, 1, 2, 3, 3, 3, 3])  # times past the last interval use the last one
+    x, u = gen.sample_plan(eta_x, eta_u, x_b, T, t, s, lam)
+    for i in range(t.size):
+        tau = np.sqrt(2 * lam) * np.exp(-lam * (t[i] - j[i] * T)) * np.array(
+            [1.0, 1.0 - 2 * lam * (t[i] - j[i] * T),
+             1.0 - 4 * lam * (t[i] - j[i] * T) + 2 * (lam * (t[i] - j[i] * T)) ** 2])  # (2), s = 3
+        np.testing.assert_allclose(x[i], eta_x[j[i]].reshape(n, s) @ tau + x_b[j[i]], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(u[i], eta_u[j[i]].reshape(m, s) @ tau, rtol=1e-12, atol=1e-12)
+
+
 def test_verify_plan_measures_each_residual(plan):
     base = gen.verify_plan(plan)
     assert base["sampling_error"] <= 1e-12 and base["dynamics_residual"] <= 1e-9
@@ -118,6 +137,34 @@ def test_fit_errors_by_hand(plan):
     assert out["rms_fit_states"] == ",".join(names[i] for i in spec)
     np.testing.assert_allclose(out["rms_fit"], np.sqrt(np.mean(err[task][:, spec] ** 2, axis=0)), rtol=1e-12)
     assert K > task.sum()
+
+
+def _hand_plan(names, t, x, desired_x):
+    """What fit_errors reads of a plan: the model's state names, t, x and desired_x."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(model=SimpleNamespace(state_names=names), t=t, x=x, desired_x=desired_x)
+
+
+def test_fit_errors_task_edges_models_without_xy_and_no_specified_state():
+    """Samples within 1e-9 s of the task's edges are inside it (here exactly 1e-9 s outside); a
+    model with x but no y (the rail of configs/rail_1d.yaml), or y but no x, has no xy figures;
+    a trajectory that specifies no state has an empty fit."""
+    t = np.array([0.0, 1.0 - 1e-9, 1.5, 2.0 + 1e-9, 3.0])
+    err = np.array([5.0, 1.0, 2.0, 3.0, 7.0])  # x - x_des of the first state
+    des = np.stack([np.zeros(5), np.full(5, np.nan)], axis=1)
+    x = des + np.stack([err, np.zeros(5)], axis=1)
+    for names in (("x", "vx"), ("vy", "y")):
+        out = gen.fit_errors(_hand_plan(names, t, x, des), Desired(t, des, (1.0, 2.0)))
+        assert not any(k.startswith("rms_xy") or k.startswith("max_xy") for k in out), out
+        assert out["rms_fit_states"] == names[0]
+        np.testing.assert_allclose(out["rms_fit"], [np.sqrt((1.0 + 4.0 + 9.0) / 3.0)], rtol=1e-15)
+    xy = np.stack([err, np.zeros(5)], axis=1)
+    out = gen.fit_errors(_hand_plan(("x", "y"), t, xy, np.zeros((5, 2))), Desired(t, np.zeros((5, 2)), (1.0, 2.0)))
+    assert out["max_xy_task_m"] == 3.0 and out["rms_xy_task_m"] == pytest.approx(np.sqrt(14.0 / 3.0), rel=1e-15)
+    none = np.full((5, 2), np.nan)
+    out = gen.fit_errors(_hand_plan(("x", "vx"), t, x, none), Desired(t, none, (1.0, 2.0)))
+    assert out["rms_fit_states"] == "" and out["rms_fit"].shape == (0,) and out["rms_fit"].dtype == float
 
 
 def test_check_size_edges():
