@@ -1,7 +1,8 @@
 # lmpc: set up, test, and run the trial loop generate -> fly -> learn -> generate.
 #
 #   make demo                 set up, then the paper's six-trial circle experiment (runs/circle)
-#   make test                 set up, then the whole test suite
+#   make test                 set up, then the whole test suite (TEST_WORKERS=2 processes, then the
+#                             real-time tests alone)
 #   make trials CONFIG=configs/circle.yaml TRIALS=6 OUT=runs/circle
 #   make bench                solver benchmark (figures, not pass/fail)
 #
@@ -45,9 +46,17 @@ $(STAMP): pyproject.toml
 	  $(PY) -m pip install -q -e ".[test,compare,sweep,mavlink]"; \
 	  touch $(STAMP)'
 
+# make test: the suite in two parts, each failing on "no tests collected" (pytest's exit 5): the
+# tests without wall time on TEST_WORKERS processes (pytest-xdist), then the real-time ones
+# (marker realtime: real sockets and deadlines) alone, so that no other test loads the cores
+# under them
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	@$(PY) -m pytest -p no:cacheprovider; rc=$$?; \
-	  if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; exit 1; fi; exit $$rc
+	@$(PY) -m pytest -p no:cacheprovider -n $(TEST_WORKERS) -m "not realtime"; rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; exit 1; fi; \
+	  [ $$rc -eq 0 ] || exit $$rc; \
+	  $(PY) -m pytest -p no:cacheprovider -m realtime; rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "error: pytest collected no realtime tests" >&2; exit 1; fi; exit $$rc
 
 demo: $(STAMP)
 	$(MAKE) trials CONFIG=configs/circle.yaml TRIALS=6 OUT=runs/circle
