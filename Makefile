@@ -47,7 +47,7 @@ $(STAMP): pyproject.toml
 	  touch $(STAMP)'
 
 # make test: the suite in two parts, each failing on "no tests collected" (pytest's exit 5): the
-# tests without wall time on TEST_WORKERS processes (pytest-xdist), then the real-time ones
+# tests not marked realtime on TEST_WORKERS processes (pytest-xdist), then the real-time ones
 # (marker realtime: real sockets and deadlines) alone, so that no other test loads the cores
 # under them
 TEST_WORKERS ?= 2
