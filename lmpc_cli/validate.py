@@ -125,12 +125,13 @@ def weight_matrix(value: Any, name: str, size: int, definite: bool) -> np.ndarra
     scale = max(float(np.max(np.abs(arr))), 1e-300)
     if np.max(np.abs(arr - arr.T)) > 1e-10 * scale:
         raise ConfigError(f"{name}: must be symmetric")
-    eig = np.linalg.eigvalsh(0.5 * (arr + arr.T))
+    sym = 0.5 * arr + 0.5 * arr.T  # not 0.5 (arr + arr.T): entries above half the largest double overflow
+    eig = np.linalg.eigvalsh(sym)
     if definite and eig.min() <= 1e-12 * scale:
         raise ConfigError(f"{name}: must be positive definite (smallest eigenvalue {eig.min():.3g})")
     if not definite and eig.min() < -1e-12 * scale:
         raise ConfigError(f"{name}: must be positive semi-definite (smallest eigenvalue {eig.min():.3g})")
-    return 0.5 * (arr + arr.T)
+    return sym
 
 
 def nearest(name: Any, valid: Iterable[str]) -> str:

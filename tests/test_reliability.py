@@ -29,7 +29,7 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -467,6 +467,7 @@ def _load_and_size(cfg: dict) -> None:
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(section_key=SECTION_KEY, value=st.one_of(SCALARS, VALUES))
+@example(section_key=("controller", "Q"), value=2.0 ** 1023)  # found: 0.5 (Q + Q^T) overflowed
 def test_random_values_at_every_config_key_are_config_errors_or_accepted(section_key, value):
     section, key = section_key
     cfg = yaml.safe_load((CONFIGS / "circle.yaml").read_text())

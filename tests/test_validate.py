@@ -161,6 +161,19 @@ def test_weight_matrix_full_is_symmetrized():
     np.testing.assert_allclose(W, A, rtol=0, atol=1e-12)
 
 
+def test_weight_matrix_near_the_largest_double():
+    """Weights above half the largest double (2^1023 = 8.99e307, the value hypothesis found at
+    controller.Q) are symmetrized without overflow: the same matrix back, not inf and a LinAlgError
+    from the eigenvalue test."""
+    big = 2.0 ** 1023
+    np.testing.assert_array_equal(weight_matrix([big, big / 4, big], "controller.Q", 3, True),
+                                  np.diag([big, big / 4, big]))
+    full = np.array([[big, 2.0 ** 1021], [2.0 ** 1021, big]])
+    np.testing.assert_array_equal(weight_matrix(full, "controller.Q", 2, True), full)
+    with pytest.raises(ConfigError, match=r"^controller\.Q: must be positive definite"):
+        weight_matrix(np.array([[big, big], [big, big]]), "controller.Q", 2, True)
+
+
 def test_weight_matrix_semi_definite_allowed_when_not_definite():
     W = weight_matrix([1, 0, 2], "generation.Q_bar", 3, False)
     np.testing.assert_array_equal(np.diag(W), [1.0, 0.0, 2.0])
