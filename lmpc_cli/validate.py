@@ -125,7 +125,7 @@ def weight_matrix(value: Any, name: str, size: int, definite: bool) -> np.ndarra
     scale = max(float(np.max(np.abs(arr))), 1e-300)
     if np.max(np.abs(arr - arr.T)) > 1e-10 * scale:
         raise ConfigError(f"{name}: must be symmetric")
-    sym = 0.5 * arr + 0.5 * arr.T  # not 0.5 (arr + arr.T): entries above half the largest double overflow
+    sym = 0.5 * arr + 0.5 * arr.T  # not 0.5 (arr + arr.T): entries from half the largest double up overflow there
     eig = np.linalg.eigvalsh(sym)
     if definite and eig.min() <= 1e-12 * scale:
         raise ConfigError(f"{name}: must be positive definite (smallest eigenvalue {eig.min():.3g})")
