@@ -33,6 +33,9 @@ from .validate import check_keys, nearest
 #: sample period of the built-in shapes; the generation integrals are exact
 #: for the piecewise-linear interpolant, whose error is O(dt^2 |x''|) (~1e-8 m here)
 DT_FINE = 1e-3
+#: the shortest period of a circle or figure eight: PERIOD_SAMPLES samples of DT_FINE per period
+#: (fewer alias the shape into a few points; below 1e-308 s, 2 pi / period overflows to NaN samples)
+PERIOD_SAMPLES = 10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,7 +239,7 @@ def _shape_params(kind: str, cfg: Mapping[str, Any], where: str) -> dict[str, An
     needs are checked (:func:`_check_samples`), before any is allocated."""
     if kind == "circle":
         out = {"diameter": _pos(cfg.get("diameter", 0.2), f"{where}.diameter"),
-               "period": _pos(cfg.get("period", 6.0), f"{where}.period"),
+               "period": _period(cfg.get("period", 6.0), f"{where}.period"),
                "revolutions": _pos(cfg.get("revolutions", 1.0), f"{where}.revolutions")}
         direction = cfg.get("direction", "ccw")
         if direction not in ("ccw", "cw"):
@@ -245,7 +248,7 @@ def _shape_params(kind: str, cfg: Mapping[str, Any], where: str) -> dict[str, An
         _check_samples(out["period"] * out["revolutions"], f"{where}.revolutions")
     elif kind == "figure8":
         out = {"size": _pos(cfg.get("size", 0.2), f"{where}.size"),
-               "period": _pos(cfg.get("period", 8.0), f"{where}.period")}
+               "period": _period(cfg.get("period", 8.0), f"{where}.period")}
         _check_samples(out["period"], f"{where}.period")
     elif kind == "pulse":
         out = {"amplitude": _num(cfg.get("amplitude", 0.1), f"{where}.amplitude"),
@@ -388,6 +391,15 @@ def _pos(value: Any, where: str) -> float:
     v = _num(value, where)
     if v <= 0:
         raise ConfigError(f"{where}: must be positive, got {value!r}")
+    return v
+
+
+def _period(value: Any, where: str) -> float:
+    """A periodic shape's period, s: at least :data:`PERIOD_SAMPLES` samples of :data:`DT_FINE`."""
+    v = _pos(value, where)
+    if v < PERIOD_SAMPLES * DT_FINE:
+        raise ConfigError(f"{where}: {v:g} s is shorter than {PERIOD_SAMPLES} samples of {DT_FINE * 1e3:g} ms "
+                          f"({PERIOD_SAMPLES * DT_FINE:g} s): the shape cannot be sampled")
     return v
 
 

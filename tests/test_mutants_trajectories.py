@@ -23,6 +23,11 @@ BAD = [
     ({"kind": "circle", "diameter": 0}, r"^traj\.diameter: must be positive"),
     ({"kind": "circle", "diameter": -1.0}, r"^traj\.diameter: must be positive"),
     ({"kind": "circle", "period": 0.0}, r"^traj\.period: must be positive"),
+    # below 10 samples of 1 ms a period cannot be sampled; below 1e-308 s, 2 pi / period overflowed to NaN
+    ({"kind": "circle", "period": 1e-310}, r"^traj\.period: 1e-310 s is shorter than 10 samples of 1 ms \(0\.01 s\): "
+                                           r"the shape cannot be sampled$"),
+    ({"kind": "circle", "period": 0.0099}, r"^traj\.period: 0\.0099 s is shorter than 10 samples"),
+    ({"kind": "figure8", "period": 1e-300}, r"^traj\.period: 1e-300 s is shorter than 10 samples"),
     ({"kind": "circle", "revolutions": 0}, r"^traj\.revolutions: must be positive"),
     ({"kind": "circle", "period": 1e5}, r"^traj\.revolutions: 100000 s of trajectory is more than"),
     ({"kind": "figure8", "size": 0}, r"^traj\.size: must be positive"),
@@ -100,6 +105,9 @@ def test_non_default_shape_parameters():
     c = _d({"kind": "circle", "diameter": 0.5, "period": 2.0, "revolutions": 2})
     assert c.duration == pytest.approx(4.0)
     assert np.max(c.x[:, ix]) == pytest.approx(0.25, rel=1e-6)
+    for kind in ("circle", "figure8"):  # the shortest period: 10 samples, every one finite
+        short = _d({"kind": kind, "period": 0.01})
+        assert short.t.size == 11 and np.all(np.isfinite(short.x[:, [ix, iy]]))
     tiny = _d({"kind": "step", "hold": 0.001, "dx": 0.1})
     assert tiny.t.size == 3  # at least 2 intervals on the grid
     s = _d({"kind": "step", "hold": 1.0, "dx": 0.1, "dy": -0.2, "dz": 0.3})
