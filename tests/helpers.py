@@ -21,6 +21,17 @@ Q_PAPER = np.diag(PAPER_Q).astype(float)
 R_PAPER = np.diag(PAPER_R)
 
 
+def laguerre_tau(t, s: int, lam: float) -> np.ndarray:
+    """(K, s) the Laguerre functions of eq. (2) at times ``t`` (a scalar gives K = 1), written out
+    independently of :func:`lmpc_cli.basis.tau`: sqrt(2 lam) e^{-lam t} L_i(2 lam t) with scipy's
+    Laguerre polynomials."""
+    import scipy.special as sp
+
+    t = np.atleast_1d(np.asarray(t, dtype=float))
+    return np.stack([np.sqrt(2 * lam) * np.exp(-lam * t) * sp.eval_laguerre(i, 2 * lam * t)
+                     for i in range(s)], axis=-1)
+
+
 def write_config(tmp_path: Path, base: Path, **sections) -> Path:
     """A copy of ``base`` with sections changed, in tmp_path, not yet validated (see
     :func:`lmpc_cli.config.write_config_variant`): error-path tests load it themselves."""

@@ -1,6 +1,7 @@
 """Mutation-testing tests of lmpc_cli.basis (issue 13): closed forms the mutants break.
 
-Each test compares with a formula written out here (scipy.special Laguerre polynomials,
+Each test compares with a formula written out in the tests (scipy.special Laguerre polynomials,
+``tests.helpers.laguerre_tau``;
 numerical quadrature, the definition of M_lambda), so that a changed constant, operator or
 bound in basis.py changes a number the test checks.
 """
@@ -14,12 +15,7 @@ import scipy.special as sp
 
 from lmpc_cli import basis
 from lmpc_cli.errors import ConfigError
-
-
-def _tau_ref(t, s, lam):
-    t = np.atleast_1d(np.asarray(t, dtype=float))
-    return np.stack([np.sqrt(2 * lam) * np.exp(-lam * t) * sp.eval_laguerre(i, 2 * lam * t)
-                     for i in range(s)], axis=-1)
+from tests.helpers import laguerre_tau as _tau_ref
 
 
 @pytest.mark.parametrize("s", [1, 2, 3, 6])

@@ -18,7 +18,7 @@ from lmpc_cli import generate as gen
 from lmpc_cli.config import load_config
 from lmpc_cli.errors import ConfigError
 from lmpc_cli.trajectories import Desired
-from tests.helpers import CONFIGS, circle_variant, write_config
+from tests.helpers import CONFIGS, circle_variant, laguerre_tau, write_config
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +54,7 @@ def test_sample_plan_takes_a_boundary_from_the_interval_starting_there():
     j = np.array([0, 1, 2, 3, 3, 3, 3])  # times past the last interval use the last one
     x, u = gen.sample_plan(eta_x, eta_u, x_b, T, t, s, lam)
     for i in range(t.size):
-        tau = np.sqrt(2 * lam) * np.exp(-lam * (t[i] - j[i] * T)) * np.array(
-            [1.0, 1.0 - 2 * lam * (t[i] - j[i] * T),
-             1.0 - 4 * lam * (t[i] - j[i] * T) + 2 * (lam * (t[i] - j[i] * T)) ** 2])  # (2), s = 3
+        tau = laguerre_tau(t[i] - j[i] * T, s, lam)[0]  # (2)
         np.testing.assert_allclose(x[i], eta_x[j[i]].reshape(n, s) @ tau + x_b[j[i]], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(u[i], eta_u[j[i]].reshape(m, s) @ tau, rtol=1e-12, atol=1e-12)
 
@@ -919,16 +917,13 @@ def _gramian_quadrature(s, lam, W, beta):
     """int_0^W e^{-2 beta t} tau(t) tau(t)^T dt by Gauss-Legendre (4 x 80 nodes, exact to rounding
     for e^{-2 (lam + beta) t} times a polynomial of degree 2 s - 2), tau from eq. (2) with scipy's
     Laguerre polynomials."""
-    import scipy.special as sp
-
     x, w = np.polynomial.legendre.leggauss(80)
     G = np.zeros((s, s))
     edges = np.linspace(0.0, W, 5)
     for a, b in zip(edges[:-1], edges[1:]):
         t = 0.5 * (b - a) * x + 0.5 * (a + b)
         wt = 0.5 * (b - a) * w * np.exp(-2 * beta * t)
-        L = np.stack([sp.eval_laguerre(i, 2 * lam * t) for i in range(s)], axis=1)
-        tau = np.sqrt(2 * lam) * np.exp(-lam * t)[:, None] * L
+        tau = laguerre_tau(t, s, lam)
         G += (tau * wt[:, None]).T @ tau
     return G
 
