@@ -109,6 +109,12 @@ def nonnegative(value: Any, name: str) -> float:
     return v
 
 
+def symmetric_part(arr: np.ndarray) -> np.ndarray:
+    """0.5 W + 0.5 W^T: the symmetric part of a square array, without the overflow of
+    0.5 (W + W^T) for entries from half the largest double up (bit-identical otherwise)."""
+    return 0.5 * arr + 0.5 * arr.T
+
+
 def weight_matrix(value: Any, name: str, size: int, definite: bool) -> np.ndarray:
     """A weight matrix given as a full matrix or as its diagonal.
 
@@ -125,7 +131,7 @@ def weight_matrix(value: Any, name: str, size: int, definite: bool) -> np.ndarra
     scale = max(float(np.max(np.abs(arr))), 1e-300)
     if np.max(np.abs(arr - arr.T)) > 1e-10 * scale:
         raise ConfigError(f"{name}: must be symmetric")
-    sym = 0.5 * arr + 0.5 * arr.T  # not 0.5 (arr + arr.T): entries from half the largest double up overflow there
+    sym = symmetric_part(arr)
     eig = np.linalg.eigvalsh(sym)
     if definite and eig.min() <= 1e-12 * scale:
         raise ConfigError(f"{name}: must be positive definite (smallest eigenvalue {eig.min():.3g})")

@@ -172,6 +172,14 @@ def test_weight_matrix_near_the_largest_double():
     np.testing.assert_array_equal(weight_matrix(full, "controller.Q", 2, True), full)
     with pytest.raises(ConfigError, match=r"^controller\.Q: must be positive definite"):
         weight_matrix(np.array([[big, big], [big, big]]), "controller.Q", 2, True)
+    # the baselines symmetrize the weights they are given the same way
+    from types import SimpleNamespace
+
+    from lmpc_cli.controllers.common import weights
+
+    Q, R = weights(SimpleNamespace(model=SimpleNamespace(n=2, m=1)), full, [[big]])
+    np.testing.assert_array_equal(Q, full)
+    np.testing.assert_array_equal(R, [[big]])
 
 
 def test_weight_matrix_semi_definite_allowed_when_not_definite():

@@ -31,7 +31,7 @@ import scipy.linalg
 
 from ..artifacts import Plan
 from ..errors import ConfigError
-from ..validate import as_array
+from ..validate import as_array, symmetric_part
 
 
 @dataclasses.dataclass
@@ -88,4 +88,4 @@ def weights(plan: Plan, Q: Any, R: Any) -> tuple[np.ndarray, np.ndarray]:
     n, m = plan.model.n, plan.model.m
     Q = as_array(Q, "controller.Q", (n, n))
     R = as_array(R, "controller.R", (m, m))
-    return 0.5 * (Q + Q.T), 0.5 * (R + R.T)
+    return symmetric_part(Q), symmetric_part(R)
